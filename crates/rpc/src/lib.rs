@@ -1,0 +1,172 @@
+//! What every CordViP gRPC server shares, so that each service crate holds
+//! only its own logic: the listen address and message limits (one clap
+//! struct, flattened into each service's config), `grpc.health.v1`, server
+//! reflection over the CordViP descriptors, TCP_NODELAY on accepted sockets,
+//! and one shutdown signal.
+
+use std::future::Future;
+use std::net::SocketAddr;
+
+use tokio::net::TcpListener;
+use tonic::body::Body;
+use tonic::server::NamedService;
+use tonic::transport::server::TcpIncoming;
+use tonic_health::server::HealthReporter;
+
+pub use tonic_health::ServingStatus;
+
+/// Default largest message a server accepts or sends. A 640×480 RGB-D frame
+/// is about 1.5 MB; a window of four with colour fits easily.
+pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 16 * 1024 * 1024;
+
+/// Where a server listens and how large its messages may be.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServerArgs {
+    /// Address to listen on. Loopback unless told otherwise: exposing a
+    /// service is a deliberate choice.
+    #[arg(long = "listen", value_name = "ADDR")]
+    pub listen: Option<SocketAddr>,
+    /// Largest request or reply, in bytes; larger ones are refused with
+    /// OUT_OF_RANGE before they are decoded.
+    #[arg(long, value_name = "BYTES", default_value_t = DEFAULT_MAX_MESSAGE_BYTES)]
+    pub max_message_bytes: usize,
+}
+
+impl ServerArgs {
+    /// The listen address, or loopback on `default_port`.
+    pub fn listen_or(&self, default_port: u16) -> SocketAddr {
+        self.listen
+            .unwrap_or_else(|| SocketAddr::from(([127, 0, 0, 1], default_port)))
+    }
+}
+
+/// Default ports, one per part, so that a stack on one host needs no flags.
+pub mod ports {
+    pub const GATEWAY: u16 = 50050;
+    pub const POINTCLOUD: u16 = 50051;
+    pub const POSE_TRACKER: u16 = 50052;
+    pub const ENCODER: u16 = 50053;
+    pub const POLICY: u16 = 50054;
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RpcError {
+    #[error("cannot bind {addr}: {source}")]
+    Bind {
+        addr: SocketAddr,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("reflection service: {0}")]
+    Reflection(#[from] tonic_reflection::server::Error),
+    #[error("server: {0}")]
+    Transport(#[from] tonic::transport::Error),
+}
+
+pub async fn bind(addr: SocketAddr) -> Result<TcpListener, RpcError> {
+    TcpListener::bind(addr)
+        .await
+        .map_err(|source| RpcError::Bind { addr, source })
+}
+
+/// A health reporter that starts NOT_SERVING for `service_name` (and the
+/// whole server, ""); the caller flips it to SERVING once warm.
+pub async fn health_reporter_for(
+    service_name: &str,
+) -> (
+    HealthReporter,
+    tonic_health::pb::health_server::HealthServer<impl tonic_health::pb::health_server::Health>,
+) {
+    let (reporter, server) = tonic_health::server::health_reporter();
+    reporter
+        .set_service_status(service_name, ServingStatus::NotServing)
+        .await;
+    reporter
+        .set_service_status("", ServingStatus::NotServing)
+        .await;
+    (reporter, server)
+}
+
+/// Marks `service_name` and the whole server SERVING.
+pub async fn mark_serving(reporter: &HealthReporter, service_name: &str) {
+    reporter
+        .set_service_status(service_name, ServingStatus::Serving)
+        .await;
+    reporter
+        .set_service_status("", ServingStatus::Serving)
+        .await;
+}
+
+/// Serves `service` with health and reflection on `listener` until
+/// `shutdown` completes, then drains in-flight calls.
+pub async fn serve<S, H>(
+    listener: TcpListener,
+    health: H,
+    service: S,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<(), RpcError>
+where
+    S: tower_service::Service<
+            http::Request<Body>,
+            Response = http::Response<Body>,
+            Error = std::convert::Infallible,
+        > + NamedService
+        + Clone
+        + Send
+        + Sync
+        + 'static,
+    S::Future: Send + 'static,
+    H: tower_service::Service<
+            http::Request<Body>,
+            Response = http::Response<Body>,
+            Error = std::convert::Infallible,
+        > + NamedService
+        + Clone
+        + Send
+        + Sync
+        + 'static,
+    H::Future: Send + 'static,
+{
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(cordvip_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    // Nagle's algorithm on accepted sockets costs ~4x in unary latency.
+    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    tonic::transport::Server::builder()
+        .add_service(health)
+        .add_service(reflection)
+        .add_service(service)
+        .serve_with_incoming_shutdown(incoming, shutdown)
+        .await?;
+    Ok(())
+}
+
+/// Completes on Ctrl-C or SIGTERM (what `docker stop` and Kubernetes send).
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        if let Err(error) = tokio::signal::ctrl_c().await {
+            tracing::warn!(%error, "cannot listen for Ctrl-C");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut signal) => {
+                signal.recv().await;
+            }
+            Err(error) => {
+                tracing::warn!(%error, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => {},
+        () = terminate => {},
+    }
+    tracing::info!("shutdown signal received");
+}

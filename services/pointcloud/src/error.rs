@@ -1,0 +1,43 @@
+//! Errors of the engine, and their one mapping to gRPC statuses.
+
+use cordvip_geometry::GeometryError;
+use cordvip_proto::convert::FieldError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    /// A request field that cannot be used.
+    #[error(transparent)]
+    Field(#[from] FieldError),
+    #[error("unknown object {0:?}: register it first (RegisterObject)")]
+    UnknownObject(String),
+    #[error("{field}: {error}")]
+    Geometry {
+        field: String,
+        #[source]
+        error: GeometryError,
+    },
+    /// The robot description or another start-up input is unusable.
+    #[error("{0}")]
+    Setup(String),
+}
+
+impl EngineError {
+    pub fn geometry(field: impl Into<String>, error: GeometryError) -> Self {
+        Self::Geometry {
+            field: field.into(),
+            error,
+        }
+    }
+}
+
+impl From<EngineError> for tonic::Status {
+    fn from(error: EngineError) -> Self {
+        match &error {
+            EngineError::Field(_) | EngineError::Geometry { .. } => {
+                tonic::Status::invalid_argument(error.to_string())
+            }
+            EngineError::UnknownObject(_) => tonic::Status::not_found(error.to_string()),
+            EngineError::Setup(_) => tonic::Status::failed_precondition(error.to_string()),
+        }
+    }
+}
