@@ -244,7 +244,7 @@ pub async fn run(endpoint: &str) -> Result<()> {
         ms(started.elapsed())
     );
     let last = &contact.values[(FRAMES - 1) * contact.shape[1]..];
-    let in_contact = last.iter().filter(|&&c| c > 0.5).count();
+    let in_contact = last.iter().filter(|&&c| c > 0.9).count();
     let peak = last.iter().copied().fold(0.0f32, f32::max);
 
     let started = Instant::now();
@@ -264,7 +264,7 @@ pub async fn run(endpoint: &str) -> Result<()> {
         ms(started.elapsed())
     );
     println!(
-        "\n  last frame: contact peak {peak:.3}, {in_contact} cup points with contact > 0.5; \
+        "\n  last frame: contact peak {peak:.3}, {in_contact} cup points with contact > 0.9; \
          scene: {} depth points inside the workspace box",
         scene.points_in_box.first().copied().unwrap_or(0)
     );

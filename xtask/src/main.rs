@@ -46,7 +46,7 @@ fn run_all() -> ExitCode {
             ])
         }),
         ("cargo test", &|| {
-            cargo(&["test", "--workspace", "--all-targets", "--locked"])
+            cargo(&["test", "--workspace", "--locked"])
         }),
     ];
     for (name, step) in steps {

@@ -5,6 +5,9 @@
 //! call at a time; the table gives the median and the 99th percentile, so
 //! one noisy neighbour on the shared cores shows in p99, not in the median.
 
+// A benchmark whose set-up fails has nothing to measure; stop loudly.
+#![allow(clippy::expect_used)]
+
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
@@ -13,7 +16,10 @@ use cordvip_geometry::contact_map::{
     ContactParameters, contact_map, contact_map_estimating_normals,
 };
 use cordvip_geometry::farthest_point_sampling::farthest_point_sampling;
+use cordvip_geometry::forward_kinematics::JointMap;
+use cordvip_geometry::hand_cloud::{HandCloudConfig, HandCloudGenerator, SamplingMode};
 use cordvip_geometry::normals::{DEFAULT_NORMAL_NEIGHBORS, estimate_normals};
+use cordvip_geometry::robot_description::RobotModel;
 use cordvip_geometry::scene_cloud::{
     CameraIntrinsics, DepthPixels, WorkspaceBox, depth_to_points_in_box, scene_cloud,
 };
@@ -47,11 +53,60 @@ impl Case {
 }
 
 /// Every group of cases, in table order.
-///
-/// HAND-CLOUD BENCHMARKS: the lead adds the hand-cloud groups (`fps` and
-/// `fixed` modes, forward kinematics) to this list.
 fn case_groups() -> Vec<fn() -> Vec<Case>> {
-    vec![fps_cases, contact_map_cases, scene_cloud_cases]
+    vec![
+        hand_cloud_cases,
+        fps_cases,
+        contact_map_cases,
+        scene_cloud_cases,
+    ]
+}
+
+/// The built-in UR5 + LEAP hand cloud per frame in both modes, and the
+/// forward kinematics alone, over a fixed set of random configurations.
+fn hand_cloud_cases() -> Vec<Case> {
+    let generator = HandCloudGenerator::new(
+        RobotModel::builtin().expect("built-in robot"),
+        HandCloudConfig::default(),
+    )
+    .expect("built-in hand cloud");
+    let map = JointMap::new(generator.model(), generator.joint_layout()).expect("joint map");
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let frames: Vec<Vec<f64>> = (0..64)
+        .map(|_| (0..22).map(|_| rng.random_range(-0.5..0.5)).collect())
+        .collect();
+    let generator = std::sync::Arc::new(generator);
+    let mut cases = Vec::new();
+    for mode in [SamplingMode::Fixed, SamplingMode::Fps] {
+        let generator = generator.clone();
+        let frames = frames.clone();
+        let mut out = Vec::with_capacity(CLOUD_POINTS);
+        let mut i = 0;
+        cases.push(Case::new(
+            format!(
+                "hand cloud {mode}, {} samples -> {CLOUD_POINTS}",
+                generator.total_samples()
+            ),
+            move || {
+                i = (i + 1) % frames.len();
+                generator
+                    .cloud_into(black_box(&frames[i]), mode, CLOUD_POINTS, &mut out)
+                    .expect("hand cloud");
+                black_box(&out);
+            },
+        ));
+    }
+    let mut i = 0;
+    cases.push(Case::new("forward kinematics, 30 links", move || {
+        i = (i + 1) % frames.len();
+        black_box(
+            generator
+                .model()
+                .forward_kinematics(&map, black_box(&frames[i]))
+                .expect("fk"),
+        );
+    }));
+    cases
 }
 
 fn fps_cases() -> Vec<Case> {

@@ -205,26 +205,3 @@ fn builtin_primitive_hand_resembles_the_mesh_hand() {
         assert!(chamfer_m < 0.05 * diagonal_m);
     }
 }
-
-#[test]
-fn builtin_timing_report() {
-    let generator = builtin_generator();
-    let map = JointMap::new(generator.model(), generator.joint_layout()).unwrap();
-    let mut rng = rng(3);
-    let frames: Vec<Vec<f64>> = (0..64)
-        .map(|_| random_configuration(generator.model(), &map, &mut rng))
-        .collect();
-    let mut out = Vec::with_capacity(1024);
-    for (mode, repeats) in [(SamplingMode::Fixed, 2000usize), (SamplingMode::Fps, 20)] {
-        let start = std::time::Instant::now();
-        for i in 0..repeats {
-            generator
-                .cloud_into(&frames[i % frames.len()], mode, 1024, &mut out)
-                .unwrap();
-        }
-        eprintln!(
-            "builtin hand cloud, {mode}: {:?} per frame",
-            start.elapsed() / repeats as u32
-        );
-    }
-}

@@ -5,8 +5,6 @@
 
 mod support;
 
-use std::time::Instant;
-
 use cordvip_geometry::GeometryError;
 use cordvip_geometry::forward_kinematics::JointMap;
 use cordvip_geometry::hand_cloud::{HandCloudConfig, HandCloudGenerator, SamplingMode};
@@ -192,42 +190,4 @@ fn bad_joint_vectors_are_errors_not_panics() {
             Err(GeometryError::NonFinite { index: 1, .. })
         ));
     }
-}
-
-/// Prints per-frame timings; meaningful with `--release`
-/// (`cargo test -p cordvip-geometry --release --test hand_cloud_surface timing -- --nocapture`).
-#[test]
-fn timing_report() {
-    let Some(model) = load_leap(&LoadOptions::default()) else {
-        return;
-    };
-    let generator = leap_generator(model, 1024, 0);
-    let map = JointMap::new(generator.model(), generator.joint_layout()).unwrap();
-    let mut rng = rng(3);
-    let frames: Vec<Vec<f64>> = (0..64)
-        .map(|_| random_configuration(generator.model(), &map, &mut rng))
-        .collect();
-    let mut out = Vec::with_capacity(1024);
-    for (mode, repeats) in [(SamplingMode::Fixed, 2000usize), (SamplingMode::Fps, 20)] {
-        generator
-            .cloud_into(&frames[0], mode, 1024, &mut out)
-            .unwrap();
-        let start = Instant::now();
-        for i in 0..repeats {
-            generator
-                .cloud_into(&frames[i % frames.len()], mode, 1024, &mut out)
-                .unwrap();
-        }
-        let per_frame = start.elapsed() / repeats as u32;
-        eprintln!(
-            "LEAP hand cloud, {mode}, 1024 of {} samples: {per_frame:?} per frame",
-            generator.total_samples()
-        );
-    }
-    let start = Instant::now();
-    let _ = leap_generator(generator.model().clone(), 1024, 1);
-    eprintln!(
-        "generator construction (sampling + fixed subset): {:?}",
-        start.elapsed()
-    );
 }
