@@ -94,3 +94,161 @@ pub fn joints_all(value: f32) -> Vec<f32> {
 
 /// The demo cup (a real OBJ mesh of the project's assets).
 pub const CUP_OBJ: &[u8] = include_bytes!("../../assets/objects/cup.obj");
+
+/// A model-bundle service (encoder or policy) on 127.0.0.1:<ephemeral>.
+pub struct ModelServer<E> {
+    pub addr: SocketAddr,
+    stop: Option<oneshot::Sender<()>>,
+    task: JoinHandle<Result<(), E>>,
+}
+
+impl<E: std::fmt::Debug + Send + 'static> ModelServer<E> {
+    async fn spawn<F, Fut>(serve: F) -> Self
+    where
+        F: FnOnce(tokio::net::TcpListener, oneshot::Receiver<()>) -> Fut,
+        Fut: std::future::Future<Output = Result<(), E>> + Send + 'static,
+    {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .expect("bind loopback");
+        let addr = listener.local_addr().expect("local addr");
+        let (stop, stopped) = oneshot::channel::<()>();
+        let task = tokio::spawn(serve(listener, stopped));
+        Self {
+            addr,
+            stop: Some(stop),
+            task,
+        }
+    }
+
+    pub fn endpoint(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    pub async fn channel(&self) -> Channel {
+        Channel::from_shared(self.endpoint())
+            .expect("endpoint")
+            .connect()
+            .await
+            .expect("connect to the test server")
+    }
+
+    /// Waits until health says SERVING for `service` (the model loaded and
+    /// warmed up); fails the test if the server stops first or takes more
+    /// than a minute.
+    pub async fn wait_serving(&mut self, service: &str) {
+        use tonic_health::pb::health_check_response::ServingStatus;
+        use tonic_health::pb::{HealthCheckRequest, health_client::HealthClient};
+        let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(60);
+        let mut client = HealthClient::new(self.channel().await);
+        loop {
+            if self.task.is_finished() {
+                let ended = (&mut self.task).await.expect("server task");
+                panic!("the server stopped before serving: {ended:?}");
+            }
+            let status = client
+                .check(HealthCheckRequest {
+                    service: service.to_owned(),
+                })
+                .await
+                .map(|r| r.into_inner().status);
+            if status.is_ok_and(|s| s == ServingStatus::Serving as i32) {
+                return;
+            }
+            assert!(
+                tokio::time::Instant::now() < deadline,
+                "not SERVING after 60 s"
+            );
+            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+        }
+    }
+
+    /// Stops the server and returns how its task ended.
+    pub async fn stop(mut self) -> Result<(), E> {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+        (&mut self.task).await.expect("server task")
+    }
+}
+
+impl<E> Drop for ModelServer<E> {
+    fn drop(&mut self) {
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
+    }
+}
+
+fn parse_flags<C: clap::FromArgMatches + clap::Args>(name: &str, flags: &[String]) -> C {
+    #[derive(Parser)]
+    struct Flags<C: clap::FromArgMatches + clap::Args> {
+        #[command(flatten)]
+        config: C,
+    }
+    let args = std::iter::once(name.to_owned()).chain(flags.iter().cloned());
+    match Flags::<C>::try_parse_from(args) {
+        Ok(flags) => flags.config,
+        Err(error) => panic!("bad test flags {flags:?}: {error}"),
+    }
+}
+
+/// Flags for a model service over `bundle`, with the test's ONNX Runtime
+/// library and one intra-op thread (the machine is small).
+pub fn model_flags(
+    bundle: &std::path::Path,
+    runtime: &cordvip_bundle::RuntimeConfig,
+    extra: &[&str],
+) -> Vec<String> {
+    let mut flags = vec![
+        "--bundle".to_owned(),
+        bundle.display().to_string(),
+        "--intra-op-threads".to_owned(),
+        "1".to_owned(),
+    ];
+    if let Some(dylib) = &runtime.dylib {
+        flags.push("--ort-dylib".to_owned());
+        flags.push(dylib.display().to_string());
+    }
+    flags.extend(extra.iter().map(|s| (*s).to_owned()));
+    flags
+}
+
+/// Starts the encoder service and waits until it is SERVING.
+pub async fn start_encoder(flags: &[String]) -> ModelServer<cordvip_encoder::ServeError> {
+    let config: cordvip_encoder::EncoderConfig = parse_flags("encoder", flags);
+    let mut server = ModelServer::spawn(|listener, stopped| {
+        cordvip_encoder::serve(listener, config, async {
+            let _ = stopped.await;
+        })
+    })
+    .await;
+    server.wait_serving(cordvip_encoder::SERVICE_NAME).await;
+    server
+}
+
+/// Starts the policy service and waits until it is SERVING.
+pub async fn start_policy(flags: &[String]) -> ModelServer<cordvip_policy::ServeError> {
+    let config: cordvip_policy::PolicyConfig = parse_flags("policy", flags);
+    let mut server = ModelServer::spawn(|listener, stopped| {
+        cordvip_policy::serve(listener, config, async {
+            let _ = stopped.await;
+        })
+    })
+    .await;
+    server.wait_serving(cordvip_policy::SERVICE_NAME).await;
+    server
+}
+
+/// A tiny bundle written from Rust (see `cordvip_bundle::testing`) in a
+/// temporary folder that lives as long as the returned guard.
+pub fn tiny_bundle(spec: &cordvip_bundle::testing::TinySpec) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().expect("temp dir");
+    spec.write_bundle(dir.path())
+        .expect("write the tiny bundle");
+    dir
+}
+
+/// Set to a bundle exported by `cordvip-train export` to run the
+/// end-to-end tests on a real exported model as well.
+pub const TEST_BUNDLE_ENV: &str = "CORDVIP_TEST_BUNDLE";

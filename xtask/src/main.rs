@@ -2,8 +2,36 @@
 //! Std only, so it builds in seconds on a fresh machine.
 
 use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode, Stdio};
 use std::time::Instant;
+
+/// Where the parity test's tiny model is trained, relative to the root.
+const PARITY_DIR: &str = "target/parity";
+/// Sizes small enough to train two steps in seconds on one core; the
+/// architecture is the full one.
+const PARITY_SIZES: &[&str] = &[
+    "--points",
+    "64",
+    "--pointnet-dim",
+    "32",
+    "--state-embed-dim",
+    "16",
+    "--attention-ff-dim",
+    "64",
+    "--contact-head-hidden",
+    "64",
+    "--coordination-head-hidden",
+    "32",
+    "--batch-size",
+    "4",
+    "--steps",
+    "2",
+    "--no-progress",
+];
+
+/// Python sources checked by ruff, relative to the repository root.
+const PYTHON_SOURCES: &[&str] = &["python", "crates/geometry/benches"];
 
 /// Crates that must stay free of async runtimes, RPC and neural-net
 /// runtimes, and what they must not pull in.
@@ -19,7 +47,8 @@ fn main() -> ExitCode {
         Some("layers") => report(check_layers()),
         _ => {
             eprintln!("usage: cargo xtask <test|layers>");
-            eprintln!("  test    fmt check, clippy -D warnings, layer rules, all tests");
+            eprintln!("  test    fmt check, layer rules, the Python env (.venv), ruff, pytest,");
+            eprintln!("          clippy -D warnings, cargo test (with ONNX Runtime from .venv)");
             eprintln!("  layers  check that library crates keep their dependency rules");
             ExitCode::from(64)
         }
@@ -30,12 +59,40 @@ fn main() -> ExitCode {
 type Step<'a> = (&'a str, &'a dyn Fn() -> Result<(), String>);
 
 fn run_all() -> ExitCode {
+    let root = repository_root();
     let tally = std::cell::Cell::new(Counts::default());
+    let python = std::cell::RefCell::new(PathBuf::new());
     let steps: &[Step] = &[
         ("cargo fmt --check", &|| {
             cargo(&["fmt", "--all", "--", "--check"])
         }),
         ("layer rules", &check_layers),
+        ("python environment (.venv)", &|| {
+            *python.borrow_mut() = python_setup(&root)?;
+            Ok(())
+        }),
+        ("ruff", &|| {
+            let ruff = root.join(".venv/bin/ruff");
+            run(Command::new(&ruff)
+                .arg("check")
+                .args(PYTHON_SOURCES)
+                .current_dir(&root))?;
+            run(Command::new(&ruff)
+                .args(["format", "--check"])
+                .args(PYTHON_SOURCES)
+                .current_dir(&root))
+        }),
+        ("pytest", &|| {
+            let counts = counted(
+                Command::new(&*python.borrow())
+                    .args(["-m", "pytest", "-q", "python/tests"])
+                    .current_dir(&root),
+                pytest_counts,
+            )?;
+            tally.set(tally.get() + counts);
+            Ok(())
+        }),
+        ("tiny model for the parity test", &|| parity_bundle(&root)),
         ("cargo clippy", &|| {
             cargo(&[
                 "clippy",
@@ -48,7 +105,20 @@ fn run_all() -> ExitCode {
             ])
         }),
         ("cargo test", &|| {
-            let counts = cargo_test(&["test", "--workspace", "--locked"])?;
+            let ort = onnxruntime_library(&root.join(".venv"))?;
+            let counts = counted(
+                Command::new(cargo_path())
+                    .args(["test", "--workspace", "--locked"])
+                    .env("ORT_DYLIB_PATH", ort)
+                    .env("CORDVIP_TEST_BUNDLE", root.join(PARITY_DIR).join("bundle"))
+                    .env(
+                        "CORDVIP_TEST_REFERENCE",
+                        root.join(PARITY_DIR).join("ref.json"),
+                    )
+                    // In CI an ONNX Runtime test must run, not skip.
+                    .env("CORDVIP_REQUIRE_ORT", "1"),
+                libtest_counts,
+            )?;
             tally.set(tally.get() + counts);
             Ok(())
         }),
@@ -112,32 +182,193 @@ fn libtest_counts(line: &str) -> Option<Counts> {
     Some(counts)
 }
 
-/// Runs `cargo test`, echoing its output, and sums its summary lines.
-fn cargo_test(args: &[&str]) -> Result<Counts, String> {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
-    let mut child = Command::new(&cargo)
-        .args(args)
+/// Runs a test runner, echoing its output, and sums the summary lines
+/// `parse` recognises.
+fn counted(command: &mut Command, parse: fn(&str) -> Option<Counts>) -> Result<Counts, String> {
+    let mut child = command
         .stdout(Stdio::piped())
         .spawn()
-        .map_err(|e| format!("cannot run {cargo}: {e}"))?;
+        .map_err(|e| format!("cannot run {command:?}: {e}"))?;
     let mut counts = Counts::default();
     if let Some(stdout) = child.stdout.take() {
         for line in BufReader::new(stdout).lines() {
-            let line = line.map_err(|e| format!("reading cargo test output: {e}"))?;
+            let line = line.map_err(|e| format!("reading test output: {e}"))?;
             println!("{line}");
-            if let Some(found) = libtest_counts(&line) {
+            if let Some(found) = parse(&line) {
                 counts = counts + found;
             }
         }
     }
     let status = child
         .wait()
-        .map_err(|e| format!("waiting for cargo test: {e}"))?;
+        .map_err(|e| format!("waiting for {command:?}: {e}"))?;
     if status.success() {
         Ok(counts)
     } else {
-        Err(format!("`cargo {}` exited with {status}", args.join(" ")))
+        Err(format!("{command:?} exited with {status}"))
     }
+}
+
+fn run(command: &mut Command) -> Result<(), String> {
+    let status = command
+        .status()
+        .map_err(|e| format!("cannot run {command:?}: {e}"))?;
+    if status.success() {
+        Ok(())
+    } else {
+        Err(format!("{command:?} exited with {status}"))
+    }
+}
+
+fn cargo_path() -> String {
+    std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned())
+}
+
+/// The workspace root: xtask lives one folder below it.
+fn repository_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map_or_else(|| PathBuf::from("."), Path::to_path_buf)
+}
+
+/// The project's Python environment, made on first use: `.venv` at the
+/// repository root with the training package and its test tools.
+fn python_setup(root: &Path) -> Result<PathBuf, String> {
+    let venv = root.join(".venv");
+    let python = venv.join("bin").join("python");
+    if !python.exists() {
+        run(Command::new("python3").args(["-m", "venv"]).arg(&venv))?;
+    }
+    run(Command::new(&python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+            "--editable",
+        ])
+        .arg(format!("{}[test]", root.join("python").display())))?;
+    Ok(python)
+}
+
+/// Trains a tiny CordViP model for two steps on synthetic data, exports
+/// its bundle and writes the PyTorch reference actions, for the Rust
+/// services' parity test.
+fn parity_bundle(root: &Path) -> Result<(), String> {
+    let dir = root.join(PARITY_DIR);
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let train = root.join(".venv/bin/cordvip-train");
+    let step = |args: &[&str], sizes: bool| {
+        let mut command = Command::new(&train);
+        command.args(args).current_dir(&dir);
+        if sizes {
+            command.args(PARITY_SIZES);
+        }
+        run(&mut command)
+    };
+    step(
+        &[
+            "synthetic-data",
+            "--out",
+            "data.zarr",
+            "--episodes",
+            "3",
+            "--frames",
+            "16",
+            "--points",
+            "64",
+        ],
+        false,
+    )?;
+    step(&["pretrain", "--data", "data.zarr", "--out", "pre"], true)?;
+    step(
+        &[
+            "train",
+            "--data",
+            "data.zarr",
+            "--out",
+            "pol",
+            "--pretrained",
+            "pre/encoder.pt",
+            "--down-dims",
+            "32,64,128",
+        ],
+        true,
+    )?;
+    step(
+        &[
+            "export",
+            "--checkpoint",
+            "pol/checkpoint.pt",
+            "--out",
+            "bundle",
+        ],
+        false,
+    )?;
+    step(
+        &[
+            "reference",
+            "--checkpoint",
+            "pol/checkpoint.pt",
+            "--bundle",
+            "bundle",
+            "--out",
+            "ref.json",
+            "--seed",
+            "0",
+        ],
+        false,
+    )
+}
+
+/// The ONNX Runtime library the onnxruntime wheel ships, for ort's
+/// `load-dynamic`.
+fn onnxruntime_library(venv: &Path) -> Result<PathBuf, String> {
+    let lib = venv.join("lib");
+    let entries = std::fs::read_dir(&lib).map_err(|e| format!("{}: {e}", lib.display()))?;
+    for entry in entries.flatten() {
+        let capi = entry.path().join("site-packages/onnxruntime/capi");
+        if let Ok(files) = std::fs::read_dir(&capi) {
+            for file in files.flatten() {
+                let name = file.file_name();
+                if name.to_string_lossy().starts_with("libonnxruntime.so.") {
+                    return Ok(file.path());
+                }
+            }
+        }
+    }
+    Err(format!("no libonnxruntime.so.* under {}", lib.display()))
+}
+
+/// Reads pytest's closing line: `12 passed, 1 skipped in 3.21s`.
+fn pytest_counts(line: &str) -> Option<Counts> {
+    let line = line.trim().trim_matches('=').trim();
+    if !line.contains(" in ") {
+        return None;
+    }
+    let mut counts = Counts::default();
+    let mut found = false;
+    for part in line.split(" in ").next()?.split(',') {
+        let mut words = part.split_whitespace();
+        let (Some(number), Some(label)) = (words.next(), words.next()) else {
+            continue;
+        };
+        let Ok(n) = number.parse::<u64>() else {
+            continue;
+        };
+        found = true;
+        match label {
+            "passed" => counts.passed += n,
+            "failed" | "error" | "errors" => counts.failed += n,
+            "skipped" | "deselected" | "xfailed" => counts.skipped += n,
+            _ => {}
+        }
+    }
+    found.then_some(counts)
 }
 
 fn report(result: Result<(), String>) -> ExitCode {
@@ -151,22 +382,12 @@ fn report(result: Result<(), String>) -> ExitCode {
 }
 
 fn cargo(args: &[&str]) -> Result<(), String> {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
-    let status = Command::new(&cargo)
-        .args(args)
-        .status()
-        .map_err(|e| format!("cannot run {cargo}: {e}"))?;
-    if status.success() {
-        Ok(())
-    } else {
-        Err(format!("`cargo {}` exited with {status}", args.join(" ")))
-    }
+    run(Command::new(cargo_path()).args(args))
 }
 
 fn check_layers() -> Result<(), String> {
-    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_owned());
     for (krate, forbidden) in LAYER_RULES {
-        let output = Command::new(&cargo)
+        let output = Command::new(cargo_path())
             .args([
                 "tree",
                 "--package",
@@ -207,5 +428,15 @@ mod tests {
         .unwrap();
         assert_eq!((c.passed, c.failed, c.skipped), (55, 2, 3));
         assert!(libtest_counts("running 4 tests").is_none());
+    }
+
+    #[test]
+    fn reads_pytest_summaries() {
+        let c = pytest_counts("===== 12 passed, 2 skipped, 1 failed in 3.21s =====").unwrap();
+        assert_eq!((c.passed, c.failed, c.skipped), (12, 1, 2));
+        let c = pytest_counts("40 passed in 61.07s (0:01:01)").unwrap();
+        assert_eq!(c.passed, 40);
+        assert!(pytest_counts("collected 40 items").is_none());
+        assert!(pytest_counts("tests/train/test_x.py ....").is_none());
     }
 }

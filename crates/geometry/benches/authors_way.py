@@ -50,15 +50,21 @@ def pca_normals(points: np.ndarray, k: int) -> np.ndarray:
     return vectors[:, :, 0]
 
 
-def contact_map_brute_force(obj: np.ndarray, normals: np.ndarray, hand: np.ndarray) -> np.ndarray:
+def contact_map_brute_force(
+    obj: np.ndarray, normals: np.ndarray, hand: np.ndarray
+) -> np.ndarray:
     offsets = hand[None, :, :] - obj[:, None, :]
     distance = np.linalg.norm(offsets, axis=-1)
-    alignment = np.abs((offsets / (distance[..., None] + 1e-8) * normals[:, None, :]).sum(-1))
+    alignment = np.abs(
+        (offsets / (distance[..., None] + 1e-8) * normals[:, None, :]).sum(-1)
+    )
     aligned = (np.exp(GAMMA * (1.0 - alignment)) * distance).min(axis=1)
     return 1.0 - 2.0 * (1.0 / (1.0 + np.exp(-THETA * aligned)) - 0.5)
 
 
-def points_in_box(depth_m: np.ndarray, k: np.ndarray, base_from_camera: np.ndarray) -> np.ndarray:
+def points_in_box(
+    depth_m: np.ndarray, k: np.ndarray, base_from_camera: np.ndarray
+) -> np.ndarray:
     h, w = depth_m.shape
     v, u = np.mgrid[0:h, 0:w]
     z = depth_m
@@ -71,8 +77,12 @@ def points_in_box(depth_m: np.ndarray, k: np.ndarray, base_from_camera: np.ndarr
     return base[np.all((base >= lo) & (base <= hi), axis=1)]
 
 
-def scene_cloud(depth_m: np.ndarray, k: np.ndarray, base_from_camera: np.ndarray) -> torch.Tensor:
-    pts = torch.from_numpy(points_in_box(depth_m, k, base_from_camera).astype(np.float32))
+def scene_cloud(
+    depth_m: np.ndarray, k: np.ndarray, base_from_camera: np.ndarray
+) -> torch.Tensor:
+    pts = torch.from_numpy(
+        points_in_box(depth_m, k, base_from_camera).astype(np.float32)
+    )
     return pts[fps_torch_argmax(pts, CLOUD_POINTS)]
 
 
@@ -85,18 +95,24 @@ def timed(name: str, call, iterations: int) -> None:
         samples.append((time.perf_counter() - start) * 1e3)
     samples.sort()
     p99 = samples[min(len(samples) - 1, int(0.99 * len(samples)))]
-    print(f"{name:<60} {statistics.median(samples):>9.3f} ms {p99:>9.3f} ms {iterations:>6}")
+    print(
+        f"{name:<60} {statistics.median(samples):>9.3f} ms {p99:>9.3f} ms {iterations:>6}"
+    )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="5 timed calls instead of 20")
+    parser.add_argument(
+        "--quick", action="store_true", help="5 timed calls instead of 20"
+    )
     args = parser.parse_args()
     iterations = 5 if args.quick else 20
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
 
-    hand_samples = torch.from_numpy(rng.uniform(-0.1, 0.1, (HAND_SAMPLES, 3)).astype(np.float32))
+    hand_samples = torch.from_numpy(
+        rng.uniform(-0.1, 0.1, (HAND_SAMPLES, 3)).astype(np.float32)
+    )
     obj = rng.uniform(-0.05, 0.05, (CLOUD_POINTS, 3))
     hand = rng.uniform(-0.1, 0.1, (CLOUD_POINTS, 3))
     normals = pca_normals(obj, NORMAL_NEIGHBOURS)
@@ -109,7 +125,9 @@ def main() -> None:
     depth = np.full((480, 640), 1.1)
     in_box = len(points_in_box(depth, k, base_from_camera))
 
-    print(f"{'kernel (the authors way, 1 thread)':<60} {'median':>12} {'p99':>12} {'iters':>6}")
+    print(
+        f"{'kernel (the authors way, 1 thread)':<60} {'median':>12} {'p99':>12} {'iters':>6}"
+    )
     timed(
         f"fps {HAND_SAMPLES} -> {CLOUD_POINTS} (torch arg-max loop)",
         lambda: fps_torch_argmax(hand_samples, CLOUD_POINTS),

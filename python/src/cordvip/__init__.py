@@ -1,0 +1,5 @@
+"""CordViP training package."""
+
+from importlib.metadata import version
+
+__version__ = version("cordvip")

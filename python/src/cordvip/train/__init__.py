@@ -1,0 +1,1 @@
+"""Dataset, models, training and export of the CordViP policy."""

@@ -1,0 +1,1 @@
+"""The authors' zarr dataset layout, sequence sampling and the limits normalizer."""

@@ -1,0 +1,1 @@
+"""Networks: PointNet, the DCP-style cross-attention, observation encoders, heads, U-Net."""

@@ -1,0 +1,91 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from cordvip.train.dataset.zarr_store import DatasetError
+from cordvip.train.workspace import Workspace
+
+
+def assert_falling(losses, k=4):
+    first, last = np.mean(losses[:k]), np.mean(losses[-k:])
+    assert last < 0.7 * first, f"loss did not fall: first {first:.4f}, last {last:.4f}"
+
+
+def test_pretraining_loss_falls_and_writes_the_encoder(pretrain_run):
+    assert_falling(pretrain_run.history.train)
+    out = pretrain_run.out_dir
+    for name in ("checkpoint.pt", "encoder.pt", "loss_curve.png", "losses.json"):
+        assert (out / name).is_file()
+    encoder = torch.load(out / "encoder.pt", weights_only=True)
+    assert set(encoder) == {"format", "config", "obs_encoder_state_dict", "contact_head_state_dict"}
+    assert json.loads((out / "losses.json").read_text())["val"]
+
+
+def test_policy_loss_falls_from_the_pretrained_encoder(policy_run):
+    assert_falling(policy_run.history.train)
+    assert (policy_run.out_dir / "loss_curve.png").is_file()
+
+
+@pytest.mark.parametrize("method", ["cordvip_no_contact", "cordvip_no_coordination"])
+def test_ablation_pretraining_losses_fall(dataset_path, tmp_path, method, tiny_config):
+    workspace = Workspace(tiny_config("pretrain", method, steps=16), dataset_path, tmp_path)
+    assert_falling(workspace.run(progress=False).train)
+
+
+@pytest.mark.parametrize("method", ["dp3", "state_dp", "cordvip_no_pretrain"])
+def test_baseline_losses_fall(dataset_path, tmp_path, method, tiny_config):
+    workspace = Workspace(tiny_config("train", method), dataset_path, tmp_path)
+    assert_falling(workspace.run(progress=False).train)
+
+
+def test_frozen_encoder_does_not_move(dataset_path, pretrain_run, tmp_path, tiny_config):
+    config = tiny_config("train", steps=3, freeze_encoder=True)
+    workspace = Workspace(config, dataset_path, tmp_path, pretrain_run.out_dir / "encoder.pt")
+    before = {k: v.clone() for k, v in workspace.model.obs_encoder.state_dict().items()}
+    workspace.run(progress=False)
+    for key, value in workspace.model.obs_encoder.state_dict().items():
+        torch.testing.assert_close(value, before[key], rtol=0, atol=0)
+
+
+def test_resume_continues_exactly(dataset_path, tmp_path, tiny_config):
+    config = tiny_config("train", "state_dp", steps=8, checkpoint_every=4)
+    straight = Workspace(config, dataset_path, tmp_path / "straight")
+    straight.run(progress=False)
+
+    interrupted = Workspace(config, dataset_path, tmp_path / "resumed")
+    interrupted.run(until_step=4, progress=False)
+    resumed = Workspace(config, dataset_path, tmp_path / "resumed", resume=True)
+    assert resumed.step == 4
+    resumed.run(progress=False)
+
+    assert resumed.history.train == straight.history.train
+    for key, value in straight.model.state_dict().items():
+        torch.testing.assert_close(resumed.model.state_dict()[key], value, rtol=0, atol=0)
+    for key, value in straight.ema.averaged.state_dict().items():
+        torch.testing.assert_close(resumed.ema.averaged.state_dict()[key], value, rtol=0, atol=0)
+
+
+def test_pretrained_methods_need_an_encoder(dataset_path, tmp_path, tiny_config):
+    with pytest.raises(ValueError, match="--pretrained"):
+        Workspace(tiny_config("train", "cordvip"), dataset_path, tmp_path)
+
+
+def test_encoder_sizes_must_match(dataset_path, pretrain_run, tmp_path, tiny_config):
+    config = tiny_config("train")
+    config.model.pointnet_dim = 32
+    with pytest.raises(ValueError, match="pointnet_dim: 64 vs 32"):
+        Workspace(config, dataset_path, tmp_path, pretrain_run.out_dir / "encoder.pt")
+
+
+def test_baselines_have_no_pretraining(dataset_path, tmp_path, tiny_config):
+    with pytest.raises(ValueError, match="no pretraining stage"):
+        Workspace(tiny_config("pretrain", "dp3"), dataset_path, tmp_path)
+
+
+def test_too_few_points_is_named(dataset_path, tmp_path, tiny_config):
+    config = tiny_config("train", "dp3")
+    config.model.scene_points = 4096
+    with pytest.raises(DatasetError, match="data/scene_point_cloud has 128 points"):
+        Workspace(config, dataset_path, tmp_path)

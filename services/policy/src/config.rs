@@ -1,0 +1,69 @@
+//! The policy service's one config type. Every field is a flag with an
+//! environment variable (`CORDVIP_POLICY_*`) and a documented default;
+//! `cordvip serve policy --help` prints them.
+
+use std::path::PathBuf;
+
+use cordvip_bundle::{ExecutionProviderKind, RuntimeConfig};
+use cordvip_rpc::ServerArgs;
+
+/// Requests one denoiser batch may hold.
+pub const DEFAULT_MAX_BATCH: usize = 16;
+/// How long the first request of a batch waits for others. Small against
+/// a 10-step DDIM loop, large against a loopback call.
+pub const DEFAULT_MAX_BATCH_DELAY_MS: u64 = 2;
+/// Requests waiting for the worker before new ones are refused.
+pub const DEFAULT_MAX_QUEUE: usize = 64;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct PolicyConfig {
+    #[command(flatten)]
+    pub server: ServerArgs,
+    /// Model bundle folder (manifest.json + denoiser.onnx).
+    #[arg(long, env = "CORDVIP_POLICY_BUNDLE", value_name = "DIR")]
+    pub bundle: PathBuf,
+    /// ONNX Runtime library (libonnxruntime.so*). Default: ORT_DYLIB_PATH,
+    /// then a project .venv's onnxruntime wheel, then next to the binary.
+    #[arg(long, env = "CORDVIP_POLICY_ORT_DYLIB", value_name = "PATH")]
+    pub ort_dylib: Option<PathBuf>,
+    /// Execution provider: cpu, cuda (needs onnxruntime-gpu's library) or
+    /// tensorrt (TensorRT, then CUDA, then CPU per node).
+    #[arg(long, env = "CORDVIP_POLICY_EXECUTION_PROVIDER", default_value = "cpu")]
+    pub execution_provider: ExecutionProviderKind,
+    /// GPU ordinal for cuda / tensorrt.
+    #[arg(long, env = "CORDVIP_POLICY_DEVICE_ID", default_value_t = 0)]
+    pub device_id: i32,
+    /// Threads inside one ONNX operator; 0 = one per core.
+    #[arg(long, env = "CORDVIP_POLICY_INTRA_OP_THREADS", default_value_t = 0)]
+    pub intra_op_threads: usize,
+    /// Most requests run as one batched DDIM loop; 1 turns batching off.
+    #[arg(long, env = "CORDVIP_POLICY_MAX_BATCH", default_value_t = DEFAULT_MAX_BATCH,
+          value_parser = at_least_one)]
+    pub max_batch: usize,
+    /// Longest wait, in milliseconds, for more requests to join a batch.
+    #[arg(long, env = "CORDVIP_POLICY_MAX_BATCH_DELAY_MS", default_value_t = DEFAULT_MAX_BATCH_DELAY_MS)]
+    pub max_batch_delay_ms: u64,
+    /// Requests that may wait for the worker; more are refused with
+    /// RESOURCE_EXHAUSTED.
+    #[arg(long, env = "CORDVIP_POLICY_MAX_QUEUE", default_value_t = DEFAULT_MAX_QUEUE,
+          value_parser = at_least_one)]
+    pub max_queue: usize,
+}
+
+impl PolicyConfig {
+    pub fn runtime(&self) -> RuntimeConfig {
+        RuntimeConfig {
+            dylib: self.ort_dylib.clone(),
+            execution_provider: self.execution_provider,
+            device_id: self.device_id,
+            intra_op_threads: self.intra_op_threads,
+        }
+    }
+}
+
+fn at_least_one(value: &str) -> Result<usize, String> {
+    match value.parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!("expected a whole number >= 1, got {value:?}")),
+    }
+}

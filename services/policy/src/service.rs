@@ -1,0 +1,103 @@
+//! The tonic implementation: decode and check the request against the
+//! manifest, submit it to the batcher, encode the reply. Errors become
+//! statuses only here (via `PolicyError`).
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use cordvip_bundle::Manifest;
+use cordvip_bundle::manifest::JOINTS;
+use cordvip_proto::convert::{FieldError, Tensor, encode_f32};
+use cordvip_proto::v1;
+use cordvip_proto::v1::policy_service_server::PolicyService;
+use tonic::{Request, Response, Status};
+
+use crate::batcher::Batcher;
+use crate::engine::{PredictInput, seeded_noise};
+
+pub struct PolicyRpc {
+    manifest: Arc<Manifest>,
+    batcher: Batcher,
+}
+
+impl PolicyRpc {
+    pub fn new(manifest: Arc<Manifest>, batcher: Batcher) -> Self {
+        Self { manifest, batcher }
+    }
+}
+
+/// Reads a tensor of `dims` values, with or without a leading batch of 1.
+pub(crate) fn decode_exact(
+    field: &str,
+    array: Option<&v1::FloatArray>,
+    dims: &[usize],
+) -> Result<Vec<f32>, FieldError> {
+    let tensor = Tensor::decode(field, array)?;
+    let shape = tensor.shape.as_slice();
+    let unbatched = shape.strip_prefix(&[1]).unwrap_or(shape);
+    if shape != dims && unbatched != dims {
+        return Err(FieldError::new(
+            field,
+            format!("expected shape {dims:?} (or [1, ...]) for this model, got {shape:?}"),
+        ));
+    }
+    Ok(tensor.values)
+}
+
+fn timing(stage: &str, duration: Duration) -> v1::StageTiming {
+    v1::StageTiming {
+        stage: stage.to_owned(),
+        duration: prost_types::Duration::try_from(duration).ok(),
+        replica: String::new(),
+    }
+}
+
+#[tonic::async_trait]
+impl PolicyService for PolicyRpc {
+    async fn model_info(
+        &self,
+        _: Request<v1::ModelInfoRequest>,
+    ) -> Result<Response<v1::ModelInfo>, Status> {
+        Ok(Response::new(self.manifest.model_info()))
+    }
+
+    async fn predict(
+        &self,
+        request: Request<v1::PredictRequest>,
+    ) -> Result<Response<v1::PredictReply>, Status> {
+        let request = request.into_inner();
+        let m = &self.manifest;
+        let horizon = m.action.horizon;
+        let condition = decode_exact(
+            "PredictRequest.condition",
+            request.condition.as_ref(),
+            &[m.condition_dim],
+        )?;
+        let initial_noise = match request.initial_noise.as_ref() {
+            Some(noise) => decode_exact(
+                "PredictRequest.initial_noise",
+                Some(noise),
+                &[horizon, JOINTS],
+            )?,
+            None => seeded_noise(request.noise_seed, horizon * JOINTS),
+        };
+        let prediction = self
+            .batcher
+            .submit(PredictInput {
+                condition,
+                initial_noise,
+            })
+            .await?;
+        let count = |v: usize| u32::try_from(v).unwrap_or(u32::MAX);
+        Ok(Response::new(v1::PredictReply {
+            action_prediction: Some(encode_f32(&[horizon, JOINTS], &prediction.actions)),
+            execute_from: count(m.action.execute_from),
+            execute_count: count(m.action.n_action_steps),
+            batch_size: count(prediction.batch_size),
+            timings: vec![
+                timing("policy_queue", prediction.queued),
+                timing("policy", prediction.denoise),
+            ],
+        }))
+    }
+}
