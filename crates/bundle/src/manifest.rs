@@ -19,32 +19,10 @@ use crate::normalizer::Affine;
 pub const SCHEMA_VERSION: u32 = 1;
 pub const MANIFEST_FILE: &str = "manifest.json";
 
-/// The 22-joint contract order (proto `JointIndex`); a bundle trained on
-/// another order would silently scramble joints, so it is refused.
-pub const JOINT_NAMES: [&str; 22] = [
-    "leap_0",
-    "leap_1",
-    "leap_2",
-    "leap_3",
-    "leap_4",
-    "leap_5",
-    "leap_6",
-    "leap_7",
-    "leap_8",
-    "leap_9",
-    "leap_10",
-    "leap_11",
-    "leap_12",
-    "leap_13",
-    "leap_14",
-    "leap_15",
-    "shoulder_pan",
-    "shoulder_lift",
-    "elbow",
-    "wrist_1",
-    "wrist_2",
-    "wrist_3",
-];
+/// The 22-joint contract order (proto `JointIndex`), as the built-in robot
+/// description names the joints; a bundle trained on another order would
+/// silently scramble joints, so it is refused.
+pub use cordvip_geometry::hand_cloud::BUILTIN_JOINT_LAYOUT as JOINT_NAMES;
 /// Joint vector length.
 pub const JOINTS: usize = JOINT_NAMES.len();
 /// x, y, z, qw, qx, qy, qz of the first tracked object.
