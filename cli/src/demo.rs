@@ -153,6 +153,7 @@ pub async fn run(endpoint: &str) -> Result<()> {
 
     let joints = trajectory();
     println!("\n  call                                   frames   points   latency");
+    let mut hand = None;
     for mode in [v1::HandSamplingMode::Fps, v1::HandSamplingMode::Fixed] {
         let started = Instant::now();
         let reply = client
@@ -174,7 +175,11 @@ pub async fn run(endpoint: &str) -> Result<()> {
             cloud.shape[1],
             ms(started.elapsed())
         );
+        hand = Some(cloud);
     }
+    let Some(hand) = hand else {
+        bail!("no hand cloud came back");
+    };
 
     let started = Instant::now();
     client
@@ -195,18 +200,8 @@ pub async fn run(endpoint: &str) -> Result<()> {
         ms(started.elapsed())
     );
 
-    // Put the cup beside the closing hand: find where the palm ends up,
-    // then place the cup 4 cm from the hand cloud's centre at every frame.
-    let hand = client
-        .hand_cloud(v1::HandCloudRequest {
-            joint_positions: Some(encode_f32(&[FRAMES, 22], &joints)),
-            mode: v1::HandSamplingMode::Fixed as i32,
-            num_points: 0,
-        })
-        .await
-        .context("HandCloud")?
-        .into_inner();
-    let hand = Tensor::decode("HandCloudReply.points", hand.points.as_ref())?;
+    // Put the cup beside the closing hand: place it 4 cm below the hand
+    // cloud's centre at every frame.
     let per_frame = hand.shape[1] * 3;
     let poses: Vec<v1::Pose> = hand
         .values

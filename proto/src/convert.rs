@@ -119,6 +119,25 @@ impl Tensor {
         }
     }
 
+    /// Reads a tensor of exactly `dims`, or `dims` under a leading batch of
+    /// one, and returns its values.
+    pub fn decode_exact(
+        field: &str,
+        array: Option<&v1::FloatArray>,
+        dims: &[usize],
+    ) -> Result<Vec<f32>, FieldError> {
+        let tensor = Self::decode(field, array)?;
+        let shape = tensor.shape.as_slice();
+        let unbatched = shape.strip_prefix(&[1]).unwrap_or(shape);
+        if shape != dims && unbatched != dims {
+            return Err(FieldError::new(
+                field,
+                format!("expected shape {dims:?} (or [1, ...]) for this model, got {shape:?}"),
+            ));
+        }
+        Ok(tensor.values)
+    }
+
     pub fn encode(&self) -> v1::FloatArray {
         encode_f32(&self.shape, &self.values)
     }

@@ -28,62 +28,19 @@ pub fn pointcloud_config(flags: &[&str]) -> PointCloudConfig {
 }
 
 /// A point-cloud service on 127.0.0.1:<ephemeral>.
-pub struct PointCloudServer {
-    pub addr: SocketAddr,
-    stop: Option<oneshot::Sender<()>>,
-    task: JoinHandle<Result<(), cordvip_pointcloud::ServeError>>,
-}
+pub type PointCloudServer = TestServer<cordvip_pointcloud::ServeError>;
 
 impl PointCloudServer {
-    /// Starts the service with `flags` and waits until it accepts calls.
+    /// Starts the service with `flags`; the listener is bound when this
+    /// returns, so calls need no retry loop.
     pub async fn start(flags: &[&str]) -> Self {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-            .await
-            .expect("bind loopback");
-        let addr = listener.local_addr().expect("local addr");
-        let (stop, stopped) = oneshot::channel::<()>();
-        let task = tokio::spawn(cordvip_pointcloud::serve(
-            listener,
-            pointcloud_config(flags),
-            async {
+        let config = pointcloud_config(flags);
+        Self::spawn(|listener, stopped| {
+            cordvip_pointcloud::serve(listener, config, async {
                 let _ = stopped.await;
-            },
-        ));
-        Self {
-            addr,
-            stop: Some(stop),
-            task,
-        }
-    }
-
-    pub fn endpoint(&self) -> String {
-        format!("http://{}", self.addr)
-    }
-
-    /// A channel to the server; the listener is bound before `start`
-    /// returns, so connecting needs no retry loop.
-    pub async fn channel(&self) -> Channel {
-        Channel::from_shared(self.endpoint())
-            .expect("endpoint")
-            .connect()
-            .await
-            .expect("connect to the test server")
-    }
-
-    /// Stops the server and returns how its task ended.
-    pub async fn stop(mut self) -> Result<(), cordvip_pointcloud::ServeError> {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
-        (&mut self.task).await.expect("server task")
-    }
-}
-
-impl Drop for PointCloudServer {
-    fn drop(&mut self) {
-        if let Some(stop) = self.stop.take() {
-            let _ = stop.send(());
-        }
+            })
+        })
+        .await
     }
 }
 
@@ -95,14 +52,14 @@ pub fn joints_all(value: f32) -> Vec<f32> {
 /// The demo cup (a real OBJ mesh of the project's assets).
 pub const CUP_OBJ: &[u8] = include_bytes!("../../assets/objects/cup.obj");
 
-/// A model-bundle service (encoder or policy) on 127.0.0.1:<ephemeral>.
-pub struct ModelServer<E> {
+/// A service on 127.0.0.1:<ephemeral>, stopped when dropped.
+pub struct TestServer<E> {
     pub addr: SocketAddr,
     stop: Option<oneshot::Sender<()>>,
     task: JoinHandle<Result<(), E>>,
 }
 
-impl<E: std::fmt::Debug + Send + 'static> ModelServer<E> {
+impl<E: std::fmt::Debug + Send + 'static> TestServer<E> {
     async fn spawn<F, Fut>(serve: F) -> Self
     where
         F: FnOnce(tokio::net::TcpListener, oneshot::Receiver<()>) -> Fut,
@@ -172,7 +129,7 @@ impl<E: std::fmt::Debug + Send + 'static> ModelServer<E> {
     }
 }
 
-impl<E> Drop for ModelServer<E> {
+impl<E> Drop for TestServer<E> {
     fn drop(&mut self) {
         if let Some(stop) = self.stop.take() {
             let _ = stop.send(());
@@ -215,9 +172,9 @@ pub fn model_flags(
 }
 
 /// Starts the encoder service and waits until it is SERVING.
-pub async fn start_encoder(flags: &[String]) -> ModelServer<cordvip_encoder::ServeError> {
+pub async fn start_encoder(flags: &[String]) -> TestServer<cordvip_encoder::ServeError> {
     let config: cordvip_encoder::EncoderConfig = parse_flags("encoder", flags);
-    let mut server = ModelServer::spawn(|listener, stopped| {
+    let mut server = TestServer::spawn(|listener, stopped| {
         cordvip_encoder::serve(listener, config, async {
             let _ = stopped.await;
         })
@@ -228,9 +185,9 @@ pub async fn start_encoder(flags: &[String]) -> ModelServer<cordvip_encoder::Ser
 }
 
 /// Starts the policy service and waits until it is SERVING.
-pub async fn start_policy(flags: &[String]) -> ModelServer<cordvip_policy::ServeError> {
+pub async fn start_policy(flags: &[String]) -> TestServer<cordvip_policy::ServeError> {
     let config: cordvip_policy::PolicyConfig = parse_flags("policy", flags);
-    let mut server = ModelServer::spawn(|listener, stopped| {
+    let mut server = TestServer::spawn(|listener, stopped| {
         cordvip_policy::serve(listener, config, async {
             let _ = stopped.await;
         })

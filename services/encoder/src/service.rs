@@ -35,24 +35,6 @@ impl EncoderRpc {
     }
 }
 
-/// Reads a tensor of exactly `dims`, or `[1, ...dims]`.
-fn decode_exact(
-    field: &str,
-    array: Option<&v1::FloatArray>,
-    dims: &[usize],
-) -> Result<Vec<f32>, FieldError> {
-    let tensor = Tensor::decode(field, array)?;
-    let shape = tensor.shape.as_slice();
-    let unbatched = shape.strip_prefix(&[1]).unwrap_or(shape);
-    if shape != dims && unbatched != dims {
-        return Err(FieldError::new(
-            field,
-            format!("expected shape {dims:?} for this model, got {shape:?}"),
-        ));
-    }
-    Ok(tensor.values)
-}
-
 fn decode_frame(
     field: &str,
     frame: &v1::EncoderFrame,
@@ -61,17 +43,17 @@ fn decode_frame(
     let mut inputs = FrameInputs::new();
     for (source, shape) in sources {
         let values = match source {
-            Source::HandPointCloud => decode_exact(
+            Source::HandPointCloud => Tensor::decode_exact(
                 &format!("{field}.hand_points"),
                 frame.hand_points.as_ref(),
                 shape,
             )?,
-            Source::ObjectPointCloud => decode_exact(
+            Source::ObjectPointCloud => Tensor::decode_exact(
                 &format!("{field}.object_points"),
                 frame.object_points.as_ref(),
                 shape,
             )?,
-            Source::ScenePointCloud => decode_exact(
+            Source::ScenePointCloud => Tensor::decode_exact(
                 &format!("{field}.scene_points"),
                 frame.scene_points.as_ref(),
                 shape,
@@ -166,14 +148,14 @@ impl EncoderService for EncoderRpc {
             .iter()
             .enumerate()
             .map(|(i, f)| {
-                decode_exact(
+                Tensor::decode_exact(
                     &format!("FuseWindowRequest.window[{i}].features"),
                     f.features.as_ref(),
                     &[o.frame_feature_dim],
                 )
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let joint_states = decode_exact(
+        let joint_states = Tensor::decode_exact(
             "FuseWindowRequest.joint_states",
             request.joint_states.as_ref(),
             &[o.n_obs_steps, JOINTS],

@@ -406,13 +406,23 @@ impl PointCloudEngine {
         field: &str,
         tracks: &[ObjectTrack],
     ) -> Result<ObjectClouds, EngineError> {
+        Ok(self.place_tracks(field, tracks)?.0)
+    }
+
+    /// The placed clouds and the sampled models they came from.
+    fn place_tracks(
+        &self,
+        field: &str,
+        tracks: &[ObjectTrack],
+    ) -> Result<(ObjectClouds, Vec<Arc<SampledObject>>), EngineError> {
         let (frames, sampled) = self.resolve_tracks(field, tracks)?;
         let placed: Vec<(&ModelCloud, &[Isometry3<f64>])> = sampled
             .iter()
             .zip(tracks)
             .map(|(object, track)| (&object.cloud, track.object_in_base.as_slice()))
             .collect();
-        Ok(place_objects(frames, &placed))
+        let clouds = place_objects(frames, &placed);
+        Ok((clouds, sampled))
     }
 
     /// Contact maps of T frames between given clouds (see [`contact_maps`]).
@@ -467,7 +477,7 @@ impl PointCloudEngine {
             mode,
             hand_points,
         )?;
-        let objects = self.object_clouds("InteractionCloudRequest.objects", tracks)?;
+        let (objects, sampled) = self.place_tracks("InteractionCloudRequest.objects", tracks)?;
         let frames = joints.len() / JOINTS;
         if objects.frames != frames {
             return Err(invalid(
@@ -482,18 +492,8 @@ impl PointCloudEngine {
             None => None,
             Some(parameters) => {
                 let per_frame: usize = objects.object_points.iter().sum();
-                let model_normals = match tracks {
-                    [single] => {
-                        let n = if single.num_points == 0 {
-                            self.object_points
-                        } else {
-                            single.num_points
-                        };
-                        Some(
-                            self.sampled(&single.object_id, n)?
-                                .pca_normals(parameters.normal_neighbors),
-                        )
-                    }
+                let model_normals = match sampled.as_slice() {
+                    [single] => Some(single.pca_normals(parameters.normal_neighbors)),
                     _ => None,
                 };
                 let mut values = Vec::with_capacity(frames * per_frame);

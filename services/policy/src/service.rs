@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use cordvip_bundle::Manifest;
 use cordvip_bundle::manifest::JOINTS;
-use cordvip_proto::convert::{FieldError, Tensor, encode_f32};
+use cordvip_proto::convert::{Tensor, encode_f32};
 use cordvip_proto::v1;
 use cordvip_proto::v1::policy_service_server::PolicyService;
 use tonic::{Request, Response, Status};
@@ -24,24 +24,6 @@ impl PolicyRpc {
     pub fn new(manifest: Arc<Manifest>, batcher: Batcher) -> Self {
         Self { manifest, batcher }
     }
-}
-
-/// Reads a tensor of `dims` values, with or without a leading batch of 1.
-pub(crate) fn decode_exact(
-    field: &str,
-    array: Option<&v1::FloatArray>,
-    dims: &[usize],
-) -> Result<Vec<f32>, FieldError> {
-    let tensor = Tensor::decode(field, array)?;
-    let shape = tensor.shape.as_slice();
-    let unbatched = shape.strip_prefix(&[1]).unwrap_or(shape);
-    if shape != dims && unbatched != dims {
-        return Err(FieldError::new(
-            field,
-            format!("expected shape {dims:?} (or [1, ...]) for this model, got {shape:?}"),
-        ));
-    }
-    Ok(tensor.values)
 }
 
 fn timing(stage: &str, duration: Duration) -> v1::StageTiming {
@@ -68,13 +50,13 @@ impl PolicyService for PolicyRpc {
         let request = request.into_inner();
         let m = &self.manifest;
         let horizon = m.action.horizon;
-        let condition = decode_exact(
+        let condition = Tensor::decode_exact(
             "PredictRequest.condition",
             request.condition.as_ref(),
             &[m.condition_dim],
         )?;
         let initial_noise = match request.initial_noise.as_ref() {
-            Some(noise) => decode_exact(
+            Some(noise) => Tensor::decode_exact(
                 "PredictRequest.initial_noise",
                 Some(noise),
                 &[horizon, JOINTS],
