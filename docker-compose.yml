@@ -168,6 +168,10 @@ services:
     depends_on:
       gateway: { condition: service_healthy }
       sim: { condition: service_healthy }
+      # Spans sent before the viewer listens are dropped: without this the
+      # episode can be over, and none of its steps recorded, before it
+      # starts.
+      traces: { condition: service_healthy }
 
   traces:
     build:
@@ -187,7 +191,9 @@ services:
       interval: 5s
       timeout: 6s
       retries: 3
-      start_period: 60s
+      # Phoenix sets up its database before it listens: over a minute on
+      # a busy 2-core machine.
+      start_period: 120s
 
 volumes:
   traces:

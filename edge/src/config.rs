@@ -73,9 +73,12 @@ pub enum BlendArg {
 /// Configuration of the robot-edge agent.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EdgeConfig {
-    /// Gateway URL.
+    /// Gateway URL. With --gateway-tls-ca the connection is https whatever
+    /// the scheme written here.
     #[arg(long, env = "CORDVIP_EDGE_GATEWAY", default_value = DEFAULT_GATEWAY_URL)]
     pub gateway: String,
+    #[command(flatten)]
+    pub gateway_tls: cordvip_rpc::GatewayTlsArgs,
     /// API key, sent as `authorization: Bearer <key>`.
     #[arg(long, env = "CORDVIP_EDGE_API_KEY", hide_env_values = true)]
     pub api_key: Option<String>,
@@ -141,6 +144,17 @@ pub struct EdgeConfig {
     /// hand and object clouds and contact maps at commit.
     #[arg(long, env = "CORDVIP_EDGE_POINTCLOUD", value_name = "URL")]
     pub pointcloud: Option<String>,
+    /// Points of a recorded object's clouds and contact maps, `ID=POINTS`
+    /// (comma-separated or repeated; the authors' two-object tasks use 824
+    /// + 200). Objects not named get the point-cloud service's default.
+    #[arg(long, env = "CORDVIP_EDGE_RECORD_OBJECT_POINTS", value_delimiter = ',',
+          value_name = "ID=POINTS", value_parser = parse_object_points)]
+    pub record_object_points: Vec<(String, u32)>,
+    /// For `--drivers sim` with `--record`: commit only the episodes the
+    /// cell judged successful (expert demonstrations: the authors train on
+    /// those). Default: every episode.
+    #[arg(long, env = "CORDVIP_EDGE_RECORD_SUCCESSES_ONLY")]
+    pub record_successes_only: bool,
     /// Which drivers run the robot.
     #[arg(long, env = "CORDVIP_EDGE_DRIVERS", value_enum, default_value_t = DriverKind::Kinematic)]
     pub drivers: DriverKind,
@@ -218,6 +232,19 @@ pub struct EdgeConfig {
     /// the grip (350 for the lite hand, 550 for the full one).
     #[arg(long, env = "CORDVIP_EDGE_LEAP_GOAL_CURRENT_MA", default_value_t = cordvip_dynamixel::leap::DEFAULT_GOAL_CURRENT_MA)]
     pub leap_goal_current_ma: u16,
+}
+
+fn parse_object_points(value: &str) -> Result<(String, u32), String> {
+    let (id, points) = value
+        .split_once('=')
+        .ok_or_else(|| format!("{value:?}: expected ID=POINTS"))?;
+    if id.is_empty() {
+        return Err(format!("{value:?}: the object id is empty"));
+    }
+    let points = points
+        .parse()
+        .map_err(|e| format!("{value:?}: POINTS: {e}"))?;
+    Ok((id.to_owned(), points))
 }
 
 /// A flag whose value the agent cannot run with.
@@ -307,6 +334,40 @@ impl EdgeConfig {
                 "pointcloud",
                 "only fills recordings; it needs --record".to_owned(),
             );
+        }
+        if !self.record_object_points.is_empty() && self.pointcloud.is_none() {
+            return bad(
+                "record-object-points",
+                "sizes the recording's clouds; it needs --pointcloud".to_owned(),
+            );
+        }
+        for (i, (id, points)) in self.record_object_points.iter().enumerate() {
+            if *points == 0 {
+                return bad(
+                    "record-object-points",
+                    format!("{id}: needs at least one point"),
+                );
+            }
+            if self.record_object_points[..i]
+                .iter()
+                .any(|(seen, _)| seen == id)
+            {
+                return bad("record-object-points", format!("{id} is given twice"));
+            }
+        }
+        if self.record_successes_only {
+            if self.record.is_none() {
+                return bad(
+                    "record-successes-only",
+                    "chooses what is recorded; it needs --record".to_owned(),
+                );
+            }
+            if self.drivers != DriverKind::Sim {
+                return bad(
+                    "record-successes-only",
+                    "needs --drivers sim: only the simulated cell judges an episode".to_owned(),
+                );
+            }
         }
         if self.drivers == DriverKind::Real {
             self.validate_real()?;
@@ -436,6 +497,40 @@ mod tests {
     }
 
     #[test]
+    fn record_object_points_are_id_points_pairs_comma_separated_or_repeated() {
+        let config = parse(&[
+            "--drivers",
+            "sim",
+            "--record",
+            "d.zarr",
+            "--pointcloud",
+            "http://127.0.0.1:1",
+            "--record-object-points",
+            "toy=312,bowl=200",
+            "--record-object-points",
+            "cup=64",
+            "--record-successes-only",
+        ]);
+        assert_eq!(
+            config.record_object_points,
+            [
+                ("toy".to_owned(), 312),
+                ("bowl".to_owned(), 200),
+                ("cup".to_owned(), 64)
+            ]
+        );
+        assert!(config.record_successes_only);
+        config.validate().unwrap();
+        for bad in ["toy", "=3", "toy=many", "toy=-1"] {
+            let flags = ["edge", "--record-object-points", bad];
+            assert!(
+                Flags::try_parse_from(flags).is_err(),
+                "{bad:?} was accepted"
+            );
+        }
+    }
+
+    #[test]
     fn blend_average_takes_the_decay_including_negative_ones() {
         let config = parse(&["--blend", "average", "--average-decay", "-0.2"]);
         assert_eq!(config.blend_mode(), BlendMode::Average { decay: -0.2 });
@@ -453,6 +548,40 @@ mod tests {
             ),
             (&["--velocity-scale", "1.5"], "velocity-scale"),
             (&["--pointcloud", "http://127.0.0.1:1"], "pointcloud"),
+            (
+                &["--record-object-points", "toy=300"],
+                "record-object-points",
+            ),
+            (
+                &[
+                    "--record",
+                    "d.zarr",
+                    "--pointcloud",
+                    "http://127.0.0.1:1",
+                    "--record-object-points",
+                    "toy=0",
+                ],
+                "record-object-points",
+            ),
+            (
+                &[
+                    "--record",
+                    "d.zarr",
+                    "--pointcloud",
+                    "http://127.0.0.1:1",
+                    "--record-object-points",
+                    "toy=300,toy=200",
+                ],
+                "record-object-points",
+            ),
+            (
+                &["--drivers", "sim", "--record-successes-only"],
+                "record-successes-only",
+            ),
+            (
+                &["--record", "d.zarr", "--record-successes-only"],
+                "record-successes-only",
+            ),
             (&["--drivers", "sim", "--episodes", "0"], "episodes"),
             (&["--episodes", "3"], "episodes"),
             (&["--drivers", "sim", "--max-steps", "0"], "max-steps"),

@@ -36,7 +36,9 @@ impl EpisodeOutcome {
 /// Runs `config.episodes` episodes (one when unset) with seeds
 /// `config.sim_seed`, +1, … in one gateway session, calling `on_episode`
 /// after each. A completed `shutdown` ends the current episode and skips
-/// the rest; the episodes run so far are returned.
+/// the rest; the episodes run so far are returned. With `--record`, each
+/// episode is committed after its verdict; `--record-successes-only`
+/// drops those the cell judged failures.
 pub async fn run_sim_episodes(
     config: &EdgeConfig,
     shutdown: impl Future<Output = ()> + Send,
@@ -94,10 +96,29 @@ pub async fn run_sim_episodes(
                 verdict = judge.until_done(period, config.max_steps) => ended_by_cell = Some(verdict),
             }
         };
-        let run = crate::run(episode_config, drivers, until_done).await?;
-        let verdict = match ended_by_cell {
-            Some(verdict) => verdict,
-            None => judge.evaluate().await?,
+        let finished = crate::run_session(episode_config, drivers, until_done).await?;
+        // An episode the gateway or a shutdown ended is judged as the cell
+        // is now.
+        let (run, verdict) = if config.record_successes_only {
+            let verdict = match ended_by_cell {
+                Some(verdict) => verdict,
+                None => judge.evaluate().await?,
+            };
+            let run = if verdict.success {
+                finished.commit().await?
+            } else {
+                finished.discard("the cell judged it a failure (--record-successes-only)")
+            };
+            (run, verdict)
+        } else {
+            // Committed before the verdict is asked for, so that a cell
+            // that can no longer judge does not cost the episode.
+            let run = finished.commit().await?;
+            let verdict = match ended_by_cell {
+                Some(verdict) => verdict,
+                None => judge.evaluate().await?,
+            };
+            (run, verdict)
         };
         let outcome = EpisodeOutcome {
             task,

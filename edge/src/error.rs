@@ -17,6 +17,8 @@ pub enum EdgeError {
     Driver(#[from] DriverError),
     #[error("gateway: {0}")]
     Session(#[from] SessionError),
+    #[error("gateway TLS: {0}")]
+    GatewayTls(#[from] cordvip_rpc::TlsError),
     #[error("recording: {0}")]
     Recording(#[from] RecordingError),
     #[error("point-cloud service {url}: {reason}")]

@@ -111,6 +111,79 @@ pub async fn run(
     drivers: Drivers,
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<RunReport, EdgeError> {
+    run_session(config, drivers, shutdown).await?.commit().await
+}
+
+/// A run whose session has ended, the robot held, and whose episode (with
+/// `--record`) waits for the caller's decision: [`FinishedRun::commit`]
+/// writes it, [`FinishedRun::discard`] drops it. The report's `recorded`
+/// is set by the commit.
+pub struct FinishedRun {
+    pub report: RunReport,
+    pending: Option<PendingEpisode>,
+}
+
+struct PendingEpisode {
+    dataset: Dataset,
+    buffer: EpisodeBuffer,
+    pointcloud: Option<PointCloudServiceClient<Channel>>,
+    object_points: Vec<(String, u32)>,
+}
+
+impl FinishedRun {
+    /// Commits the episode (its clouds filled first with `--pointcloud`),
+    /// if the run recorded frames.
+    pub async fn commit(self) -> Result<RunReport, EdgeError> {
+        let Self {
+            mut report,
+            pending,
+        } = self;
+        let Some(PendingEpisode {
+            mut dataset,
+            buffer,
+            pointcloud,
+            object_points,
+        }) = pending
+        else {
+            return Ok(report);
+        };
+        let mut episode = buffer.into_episode()?;
+        if let Some(mut client) = pointcloud {
+            episode.fill_clouds(&mut client, &object_points).await?;
+        }
+        let frames = episode.frames;
+        let dataset = blocking(move || dataset.commit(&episode).map(|()| dataset)).await??;
+        tracing::info!(dataset = %dataset.path().display(), frames, episodes = dataset.episodes(), "episode committed");
+        report.recorded = Some(RecordedEpisode {
+            dataset: dataset.path().to_owned(),
+            frames,
+            episodes: dataset.episodes(),
+        });
+        Ok(report)
+    }
+
+    /// Drops the recorded frames; `why` goes to the log.
+    pub fn discard(self, why: &str) -> RunReport {
+        if let Some(pending) = &self.pending {
+            tracing::info!(
+                dataset = %pending.dataset.path().display(),
+                frames = pending.buffer.len(),
+                why,
+                "episode not committed"
+            );
+        }
+        self.report
+    }
+}
+
+/// [`run`] up to the commit: the session runs until `shutdown` or a stop,
+/// the robot is held and the session closed; the episode is left to the
+/// returned [`FinishedRun`].
+pub async fn run_session(
+    config: EdgeConfig,
+    drivers: Drivers,
+    shutdown: impl Future<Output = ()> + Send,
+) -> Result<FinishedRun, EdgeError> {
     config.validate()?;
     let limits = load_limits(&config)?;
     let endpoint = gateway_endpoint(&config)?;
@@ -131,7 +204,7 @@ pub async fn run(
         }
         None => None,
     };
-    let mut pointcloud = match &config.pointcloud {
+    let pointcloud = match &config.pointcloud {
         Some(url) => Some(connect_pointcloud(url, config.connect_timeout()).await?),
         None => None,
     };
@@ -185,16 +258,13 @@ pub async fn run(
 
     // Whatever ended the session, the robot stops first.
     let _ = servo.commands.send(ServoCommand::Stop);
-    let ServoLoop {
-        thread, snapshot, ..
-    } = servo;
+    let ServoLoop { thread, .. } = servo;
     let servo_result = blocking(move || {
         thread
             .join()
             .map_err(|_| EdgeError::Internal("the servo thread panicked".into()))
     })
     .await??;
-    let final_commanded = snapshot.borrow().commanded_rad;
     let reason = match (&outcome, &servo_result) {
         (Ok(StopReason::Gateway(reason)), _) => format!("stopped by the gateway: {reason}"),
         (Ok(_), Ok(_)) => "stopped".to_owned(),
@@ -210,40 +280,35 @@ pub async fn run(
     let stop = outcome?;
     let servo_report = servo_result?;
 
-    let recorded = match (dataset, session.recording.take()) {
-        (Some(mut dataset), Some(buffer)) if !buffer.is_empty() => {
-            let mut episode = buffer.into_episode(&final_commanded)?;
-            if let Some(client) = &mut pointcloud {
-                episode.fill_clouds(client).await?;
-            }
-            let frames = episode.frames;
-            let dataset = blocking(move || dataset.commit(&episode).map(|()| dataset)).await??;
-            tracing::info!(dataset = %dataset.path().display(), frames, episodes = dataset.episodes(), "episode committed");
-            Some(RecordedEpisode {
-                dataset: dataset.path().to_owned(),
-                frames,
-                episodes: dataset.episodes(),
-            })
-        }
+    let pending = match (dataset, session.recording.take()) {
+        (Some(dataset), Some(buffer)) if !buffer.is_empty() => Some(PendingEpisode {
+            dataset,
+            buffer,
+            pointcloud,
+            object_points: config.record_object_points.clone(),
+        }),
         _ => None,
     };
-    Ok(RunReport {
+    let report = RunReport {
         session_id: session.session_id().to_owned(),
         episode_id,
         stop,
         last_sent_seq: session.last_sent_seq(),
         session: session.stats.clone(),
         servo: servo_report,
-        recorded,
+        recorded: None,
         steps: std::mem::take(&mut session.steps).into(),
-    })
+    };
+    Ok(FinishedRun { report, pending })
 }
 
 pub(crate) fn gateway_endpoint(config: &EdgeConfig) -> Result<Endpoint, EdgeError> {
-    let endpoint =
-        Endpoint::from_shared(config.gateway.clone()).map_err(|e| config::ConfigError {
+    let transport = config.gateway_tls.load()?;
+    let endpoint = transport
+        .endpoint(&config.gateway)
+        .map_err(|e| config::ConfigError {
             flag: "gateway",
-            reason: format!("{:?} is not a URL: {e}", config.gateway),
+            reason: e.to_string(),
         })?;
     Ok(endpoint
         .connect_timeout(config.connect_timeout())

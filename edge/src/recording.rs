@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! data/joint_state         (T, 22)   observed joint positions, radians
-//! data/joint_action        (T, 22)   commanded absolute targets, radians
+//! data/joint_action        (T, 22)   absolute targets: the joint_state 2 frames on
 //! data/object_pose         (T, 7)    x y z qw qx qy qz of the first object, when the cell knows poses
 //! data/hand_point_cloud    (T, N, 3) } with a point-cloud service: its
 //! data/object_point_cloud  (T, M, 3) } InteractionCloud for the episode's
@@ -12,9 +12,9 @@
 //! ```
 //!
 //! One frame per observation. `joint_action[k]` follows the authors'
-//! convention, the next absolute target after state k: the target the
-//! agent was commanding when frame k + 1 was captured (for the last frame,
-//! when the episode ended).
+//! convention ([`ACTION_LOOKAHEAD_FRAMES`]): the measured joint state of
+//! frame `min(k + 2, T - 1)`, not what the agent commanded; the last two
+//! frames, with no frame two on, take the final state.
 //!
 //! An episode is buffered in memory ([`EpisodeBuffer`]) and written by
 //! [`Dataset::commit`] only when complete, so a crash while recording
@@ -40,6 +40,14 @@ use crate::drivers::JointVector;
 pub const CLOUD_BATCH_FRAMES: usize = 128;
 /// Width of `data/object_pose`: x y z qw qx qy qz.
 pub const OBJECT_POSE_WIDTH: usize = 7;
+/// How many frames ahead of its own frame an action's state is taken from.
+/// The authors' `pkl2zarr_cordvip.py` sets the action of frame t to the
+/// measured joint positions of recorded frame t + 2 (the last frame's own
+/// where there is none) and never uses commanded values; the training package's
+/// in-process recorder uses the same rule, as
+/// `cordvip.train.dataset.synthetic.ACTION_LOOKAHEAD_FRAMES`, so datasets
+/// from either recorder train alike.
+pub const ACTION_LOOKAHEAD_FRAMES: usize = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {
@@ -62,8 +70,6 @@ pub enum RecordingError {
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordedFrame {
     pub joint_state_rad: JointVector,
-    /// The target the agent was commanding at capture.
-    pub commanded_rad: JointVector,
     /// Ground-truth poses, when the cell knows them.
     pub object_poses: Vec<(String, Isometry3<f64>)>,
 }
@@ -95,12 +101,10 @@ impl EpisodeBuffer {
         self.frames.is_empty()
     }
 
-    /// The episode's arrays; `final_commanded_rad` is the last frame's
-    /// action. Every frame must carry the same objects as the first.
-    pub fn into_episode(
-        self,
-        final_commanded_rad: &JointVector,
-    ) -> Result<Episode, RecordingError> {
+    /// The episode's arrays, each action the state
+    /// [`ACTION_LOOKAHEAD_FRAMES`] frames on. Every frame must carry the
+    /// same objects as the first.
+    pub fn into_episode(self) -> Result<Episode, RecordingError> {
         let episode_id = self.episode_id;
         let fail = |reason: String| RecordingError::Episode {
             episode_id: episode_id.clone(),
@@ -126,11 +130,8 @@ impl EpisodeBuffer {
             .collect();
         for (k, frame) in self.frames.iter().enumerate() {
             joint_state.extend(frame.joint_state_rad.iter().map(|&q| q as f32));
-            let action = self
-                .frames
-                .get(k + 1)
-                .map_or(final_commanded_rad, |next| &next.commanded_rad);
-            joint_action.extend(action.iter().map(|&q| q as f32));
+            let ahead = &self.frames[(k + ACTION_LOOKAHEAD_FRAMES).min(frames - 1)];
+            joint_action.extend(ahead.joint_state_rad.iter().map(|&q| q as f32));
             if frame.object_poses.len() != objects.len() {
                 return Err(fail(format!(
                     "frame {k} has {} object poses, the first frame {}",
@@ -212,11 +213,24 @@ impl Episode {
     /// Fills the clouds from a point-cloud service, [`CLOUD_BATCH_FRAMES`]
     /// frames per call: InteractionCloud with contact maps when the
     /// episode has objects (they must be registered there), HandCloud
-    /// otherwise.
+    /// otherwise. `object_points` sizes the named objects' clouds; the
+    /// others get the service's default.
     pub async fn fill_clouds(
         &mut self,
         client: &mut PointCloudServiceClient<Channel>,
+        object_points: &[(String, u32)],
     ) -> Result<(), RecordingError> {
+        if let Some((id, _)) = object_points
+            .iter()
+            .find(|(id, _)| !self.objects.iter().any(|track| track.object_id == *id))
+        {
+            return Err(RecordingError::Episode {
+                episode_id: self.episode_id.clone(),
+                reason: format!(
+                    "--record-object-points names {id:?}, which this episode has no poses of"
+                ),
+            });
+        }
         let mut clouds: Option<EpisodeClouds> = None;
         for start in (0..self.frames).step_by(CLOUD_BATCH_FRAMES) {
             let end = (start + CLOUD_BATCH_FRAMES).min(self.frames);
@@ -227,7 +241,8 @@ impl Episode {
             let batch = if self.objects.is_empty() {
                 hand_batch(client, joints).await?
             } else {
-                self.interaction_batch(client, joints, start..end).await?
+                self.interaction_batch(client, joints, start..end, object_points)
+                    .await?
             };
             match &mut clouds {
                 None => clouds = Some(batch),
@@ -256,6 +271,7 @@ impl Episode {
         client: &mut PointCloudServiceClient<Channel>,
         joints: v1::FloatArray,
         frames: std::ops::Range<usize>,
+        object_points: &[(String, u32)],
     ) -> Result<EpisodeClouds, RecordingError> {
         let count = frames.len();
         let request = v1::InteractionCloudRequest {
@@ -269,7 +285,11 @@ impl Episode {
                         .iter()
                         .map(encode_pose)
                         .collect(),
-                    num_points: 0,
+                    // 0 asks for the service's default.
+                    num_points: object_points
+                        .iter()
+                        .find(|(id, _)| *id == track.object_id)
+                        .map_or(0, |(_, points)| *points),
                 })
                 .collect(),
             mode: v1::HandSamplingMode::Unspecified as i32,
@@ -377,10 +397,9 @@ fn mode_name(mode: i32) -> String {
 mod tests {
     use super::*;
 
-    fn frame(q: f64, commanded: f64, objects: &[&str]) -> RecordedFrame {
+    fn frame(q: f64, objects: &[&str]) -> RecordedFrame {
         RecordedFrame {
             joint_state_rad: [q; JOINT_COUNT],
-            commanded_rad: [commanded; JOINT_COUNT],
             object_poses: objects
                 .iter()
                 .map(|id| ((*id).to_owned(), Isometry3::translation(q, 0.0, 0.0)))
@@ -389,35 +408,51 @@ mod tests {
     }
 
     #[test]
-    fn actions_are_the_next_frames_command_and_the_final_one_last() {
+    fn actions_are_the_state_two_frames_on_and_the_last_two_frames_the_final_state() {
         let mut buffer = EpisodeBuffer::new("e");
-        buffer.push(frame(0.0, 0.5, &["cup"]));
-        buffer.push(frame(1.0, 1.5, &["cup"]));
-        buffer.push(frame(2.0, 2.5, &["cup"]));
-        let episode = buffer.into_episode(&[9.0; JOINT_COUNT]).unwrap();
-        assert_eq!(episode.frames, 3);
-        let action = |k: usize| episode.joint_action[k * JOINT_COUNT];
-        assert_eq!((action(0), action(1), action(2)), (1.5, 2.5, 9.0));
-        assert_eq!(episode.joint_state[2 * JOINT_COUNT], 2.0);
+        for q in [0.0, 1.0, 2.0, 3.0, 4.0] {
+            buffer.push(frame(q, &["cup"]));
+        }
+        let episode = buffer.into_episode().unwrap();
+        assert_eq!(episode.frames, 5);
+        let rows = |values: &[f32]| -> Vec<f32> {
+            values.chunks_exact(JOINT_COUNT).map(|row| row[0]).collect()
+        };
+        assert_eq!(rows(&episode.joint_state), [0.0, 1.0, 2.0, 3.0, 4.0]);
+        assert_eq!(rows(&episode.joint_action), [2.0, 3.0, 4.0, 4.0, 4.0]);
+        assert!(
+            episode
+                .joint_action
+                .chunks_exact(JOINT_COUNT)
+                .all(|row| row.iter().all(|&q| q == row[0])),
+            "every joint of an action comes from the same frame"
+        );
         let poses = episode.object_pose_rows().unwrap();
-        assert_eq!(poses.len(), 3 * OBJECT_POSE_WIDTH);
+        assert_eq!(poses.len(), 5 * OBJECT_POSE_WIDTH);
         assert_eq!(&poses[7..14], &[1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
     }
 
     #[test]
+    fn a_one_frame_episode_acts_on_its_own_state() {
+        let mut buffer = EpisodeBuffer::new("e");
+        buffer.push(frame(0.5, &[]));
+        let episode = buffer.into_episode().unwrap();
+        assert_eq!(episode.joint_action, episode.joint_state);
+        assert!(episode.object_pose_rows().is_none());
+    }
+
+    #[test]
     fn an_episode_needs_frames_and_the_same_objects_throughout() {
-        let err = EpisodeBuffer::new("e")
-            .into_episode(&[0.0; JOINT_COUNT])
-            .unwrap_err();
+        let err = EpisodeBuffer::new("e").into_episode().unwrap_err();
         assert!(err.to_string().contains("no frames"), "{err}");
         let mut buffer = EpisodeBuffer::new("e");
-        buffer.push(frame(0.0, 0.0, &["cup"]));
-        buffer.push(frame(0.0, 0.0, &["mug"]));
-        let err = buffer.into_episode(&[0.0; JOINT_COUNT]).unwrap_err();
+        buffer.push(frame(0.0, &["cup"]));
+        buffer.push(frame(0.0, &["mug"]));
+        let err = buffer.into_episode().unwrap_err();
         assert!(err.to_string().contains("\"cup\""), "{err}");
         let mut buffer = EpisodeBuffer::new("e");
-        buffer.push(frame(0.0, 0.0, &[]));
-        buffer.push(frame(0.0, 0.0, &["cup"]));
-        assert!(buffer.into_episode(&[0.0; JOINT_COUNT]).is_err());
+        buffer.push(frame(0.0, &[]));
+        buffer.push(frame(0.0, &["cup"]));
+        assert!(buffer.into_episode().is_err());
     }
 }

@@ -206,7 +206,7 @@ async fn open_session(
         let channel = endpoint
             .connect()
             .await
-            .map_err(|e| ConnectError::Transport(error_chain(&e)))?;
+            .map_err(|e| ConnectError::Transport(cordvip_rpc::error_chain(&e)))?;
         let mut client = GatewayClient::new(channel)
             .max_decoding_message_size(cordvip_rpc::DEFAULT_MAX_MESSAGE_BYTES)
             .max_encoding_message_size(cordvip_rpc::DEFAULT_MAX_MESSAGE_BYTES);
@@ -261,19 +261,6 @@ fn inbound_kind(message: &v1::GatewayToEdge) -> &'static str {
         Some(Inbound::Error(_)) => "StepError",
         None => "an empty message",
     }
-}
-
-/// The transport error and its causes on one line ("transport error:
-/// tcp connect error: Connection refused").
-fn error_chain(error: &dyn std::error::Error) -> String {
-    let mut text = error.to_string();
-    let mut source = error.source();
-    while let Some(cause) = source {
-        text.push_str(": ");
-        text.push_str(&cause.to_string());
-        source = cause.source();
-    }
-    text
 }
 
 /// Why the session ended.
@@ -678,7 +665,6 @@ impl Session {
             }
             recording.push(RecordedFrame {
                 joint_state_rad: snapshot.position_rad,
-                commanded_rad: snapshot.commanded_rad,
                 object_poses: poses,
             });
         }

@@ -10,6 +10,7 @@ use cordvip_proto::v1::encoder_service_client::EncoderServiceClient;
 use cordvip_proto::v1::point_cloud_service_client::PointCloudServiceClient;
 use cordvip_proto::v1::policy_service_client::PolicyServiceClient;
 use cordvip_proto::v1::pose_tracker_service_client::PoseTrackerServiceClient;
+use cordvip_rpc::ClientTransport;
 use tonic::transport::Channel;
 
 use crate::config::GatewayConfig;
@@ -35,12 +36,16 @@ pub struct Backends {
 }
 
 impl Backends {
-    pub fn new(config: &GatewayConfig) -> Self {
+    /// Every backend is dialled over `transport` (`--backend-tls-*`).
+    pub fn new(config: &GatewayConfig, transport: ClientTransport) -> Self {
+        let set = |stage, targets: &Vec<String>| {
+            ReplicaSet::new(stage, targets.clone(), transport.clone())
+        };
         Self {
-            pointcloud: ReplicaSet::new(POINTCLOUD, config.pointcloud.clone()),
-            pose_tracker: ReplicaSet::new(POSE_TRACKER, config.pose_tracker.clone()),
-            encoder: ReplicaSet::new(ENCODER, config.encoder.clone()),
-            policy: ReplicaSet::new(POLICY, config.policy.clone()),
+            pointcloud: set(POINTCLOUD, &config.pointcloud),
+            pose_tracker: set(POSE_TRACKER, &config.pose_tracker),
+            encoder: set(ENCODER, &config.encoder),
+            policy: set(POLICY, &config.policy),
             call_timeout: Duration::from_millis(config.call_timeout_ms),
             retries: config.retries,
             max_message_bytes: config.server.max_message_bytes,

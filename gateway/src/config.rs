@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use cordvip_rpc::ServerArgs;
+use cordvip_rpc::{BackendTlsArgs, ServerArgs};
 use cordvip_telemetry::TelemetryArgs;
 
 pub const DEFAULT_POINTCLOUD: &str = "127.0.0.1:50051";
@@ -35,6 +35,8 @@ pub struct GatewayConfig {
     pub server: ServerArgs,
     #[command(flatten)]
     pub telemetry: TelemetryArgs,
+    #[command(flatten)]
+    pub backend_tls: BackendTlsArgs,
     /// Point-cloud replicas: comma-separated HOST:PORT. Every address a name
     /// resolves to is a replica (compose scale, a headless service).
     #[arg(long, env = "CORDVIP_GATEWAY_POINTCLOUD", value_delimiter = ',',

@@ -60,10 +60,23 @@ pub async fn serve(
     }
     let refresh_period = Duration::from_secs_f64(config.discovery_refresh_secs);
     let max_message_bytes = config.server.max_message_bytes;
+    let server_tls = config
+        .server
+        .tls
+        .load()
+        .map_err(cordvip_rpc::RpcError::from)?;
+    let backend_transport = config.backend_tls.load().map_err(ServeError::BackendTls)?;
     let metrics_listener = cordvip_rpc::bind_optional(config.telemetry.metrics_listen).await?;
     let metrics = Metrics::new(TELEMETRY_NAME);
     let (reporter, health) = cordvip_rpc::health_reporter_for(SERVICE_NAME).await;
-    let gateway = Arc::new(service::Gateway::new(config, keys, metrics.clone()));
+    let tls = server_tls.is_some();
+    let backends_tls = backend_transport.is_tls();
+    let gateway = Arc::new(service::Gateway::new(
+        config,
+        keys,
+        backend_transport,
+        metrics.clone(),
+    ));
     gateway.backends().refresh().await;
 
     let background = {
@@ -78,12 +91,13 @@ pub async fn serve(
             }
         })
     };
-    tracing::info!(addr = %local, authenticated = gateway.authenticated(), "gateway listening (NOT_SERVING until the model answers)");
+    tracing::info!(addr = %local, authenticated = gateway.authenticated(), tls, backends_tls, "gateway listening (NOT_SERVING until the model answers)");
     let server = GatewayServer::new(service::GatewayRpc(gateway))
         .max_decoding_message_size(max_message_bytes)
         .max_encoding_message_size(max_message_bytes);
     let served = cordvip_rpc::serve_with_metrics(
         listener,
+        server_tls,
         health,
         server,
         metrics,
@@ -117,6 +131,8 @@ pub enum ServeError {
     Config(String),
     #[error("gateway API keys: {0}")]
     Keys(#[from] auth::KeyFileError),
+    #[error("gateway backend TLS: {0}")]
+    BackendTls(cordvip_rpc::TlsError),
     #[error("gateway listener: {0}")]
     Listener(std::io::Error),
     #[error(transparent)]

@@ -13,8 +13,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, RwLock};
 use std::time::Duration;
 
+use cordvip_rpc::ClientTransport;
 use rand::Rng;
-use tonic::transport::{Channel, Endpoint};
+use tonic::transport::Channel;
 
 use crate::error::GatewayError;
 
@@ -41,6 +42,8 @@ pub struct ReplicaSet {
     /// The stage name used in timings, errors and logs.
     pub stage: &'static str,
     targets: Vec<String>,
+    /// Plaintext or TLS, for every replica found now or by a later refresh.
+    transport: ClientTransport,
     replicas: RwLock<BTreeMap<SocketAddr, Arc<Replica>>>,
 }
 
@@ -52,10 +55,11 @@ pub struct Refresh {
 }
 
 impl ReplicaSet {
-    pub fn new(stage: &'static str, targets: Vec<String>) -> Self {
+    pub fn new(stage: &'static str, targets: Vec<String>, transport: ClientTransport) -> Self {
         Self {
             stage,
             targets,
+            transport,
             replicas: RwLock::new(BTreeMap::new()),
         }
     }
@@ -68,10 +72,12 @@ impl ReplicaSet {
     /// now. A name that does not resolve (a backend not started yet) leaves
     /// no replica and is logged; the next refresh tries again.
     pub async fn refresh(&self) -> Refresh {
-        let mut resolved = Vec::new();
+        // Each address with the name it came from: a TLS replica's
+        // certificate carries the name, not the address.
+        let mut resolved: Vec<(SocketAddr, &str)> = Vec::new();
         for target in &self.targets {
             match tokio::net::lookup_host(target.as_str()).await {
-                Ok(addrs) => resolved.extend(addrs),
+                Ok(addrs) => resolved.extend(addrs.map(|addr| (addr, target.as_str()))),
                 Err(error) => {
                     tracing::debug!(stage = self.stage, %target, %error, "backend does not resolve")
                 }
@@ -82,18 +88,22 @@ impl ReplicaSet {
             return refresh;
         };
         replicas.retain(|addr, _| {
-            let keep = resolved.contains(addr);
+            let keep = resolved.iter().any(|(found, _)| found == addr);
             if !keep {
                 refresh.removed.push(*addr);
             }
             keep
         });
-        for addr in resolved {
+        for (addr, target) in resolved {
             if replicas.contains_key(&addr) {
                 continue;
             }
-            let Ok(endpoint) = Endpoint::from_shared(format!("http://{addr}")) else {
-                continue;
+            let endpoint = match self.transport.endpoint_at(addr, target) {
+                Ok(endpoint) => endpoint,
+                Err(error) => {
+                    tracing::warn!(stage = self.stage, %target, %addr, %error, "cannot dial the replica");
+                    continue;
+                }
             };
             let channel = endpoint
                 .tcp_nodelay(true)
@@ -232,12 +242,13 @@ mod tests {
     use super::*;
 
     fn set_of(ports: &[u16]) -> ReplicaSet {
-        let set = ReplicaSet::new("test", Vec::new());
+        let set = ReplicaSet::new("test", Vec::new(), ClientTransport::plaintext());
         {
             let mut replicas = set.replicas.write().unwrap_or_else(|e| e.into_inner());
             for &port in ports {
                 let addr = SocketAddr::from(([127, 0, 0, 1], port));
-                let channel = Endpoint::from_static("http://127.0.0.1:1").connect_lazy();
+                let channel =
+                    tonic::transport::Endpoint::from_static("http://127.0.0.1:1").connect_lazy();
                 replicas.insert(
                     addr,
                     Arc::new(Replica {
@@ -284,7 +295,11 @@ mod tests {
 
     #[tokio::test]
     async fn refresh_follows_what_names_resolve_to() {
-        let set = ReplicaSet::new("test", vec!["127.0.0.1:7".into(), "localhost:8".into()]);
+        let set = ReplicaSet::new(
+            "test",
+            vec!["127.0.0.1:7".into(), "localhost:8".into()],
+            ClientTransport::plaintext(),
+        );
         let refresh = set.refresh().await;
         assert!(refresh.added.len() >= 2);
         let again = set.refresh().await;

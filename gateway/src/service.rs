@@ -11,6 +11,7 @@ use futures::Stream;
 use tokio::sync::{Semaphore, mpsc};
 use tokio_stream::StreamExt;
 use tokio_stream::wrappers::ReceiverStream;
+use tonic::transport::Channel;
 use tonic::{Request, Response, Status, Streaming};
 use tracing::Instrument;
 
@@ -18,7 +19,7 @@ use crate::auth::{ApiKeys, Client, RateLimiter};
 use crate::backends::{Backends, POSE_TRACKER};
 use crate::config::GatewayConfig;
 use crate::error::GatewayError;
-use crate::replicas::request;
+use crate::replicas::{ReplicaSet, request};
 use crate::session::{Session, Sessions, padded_window};
 use crate::step::{ModelNeeds, Pipeline, Timings, noise_seed};
 
@@ -30,6 +31,9 @@ pub struct Gateway {
     config: GatewayConfig,
     backends: Backends,
     model: RwLock<Option<Arc<ModelNeeds>>>,
+    /// Why the model is not ready yet (the last warm-up refusal), for the
+    /// UNAVAILABLE answers a caller gets meanwhile.
+    not_ready_because: RwLock<String>,
     sessions: Sessions,
     keys: ApiKeys,
     limiter: RateLimiter,
@@ -38,12 +42,18 @@ pub struct Gateway {
 }
 
 impl Gateway {
-    pub fn new(config: GatewayConfig, keys: ApiKeys, metrics: Metrics) -> Self {
+    pub fn new(
+        config: GatewayConfig,
+        keys: ApiKeys,
+        backend_transport: cordvip_rpc::ClientTransport,
+        metrics: Metrics,
+    ) -> Self {
         Self {
             keys,
             metrics,
-            backends: Backends::new(&config),
+            backends: Backends::new(&config, backend_transport),
             model: RwLock::new(None),
+            not_ready_because: RwLock::new("the encoder and policy have not answered yet".into()),
             sessions: Sessions::new(config.max_sessions),
             limiter: RateLimiter::new(config.rate_limit_per_sec, config.rate_limit_burst),
             in_flight: Semaphore::new(config.max_in_flight.max(1)),
@@ -59,8 +69,8 @@ impl Gateway {
         &self.backends
     }
 
-    /// Waits until the encoder and the policy both answer ModelInfo for the
-    /// same model, resolving the backends again between tries.
+    /// Waits until every encoder and policy replica that answers ModelInfo
+    /// names the same model, resolving the backends again between tries.
     pub async fn warm_up(&self, retry_every: Duration) {
         let mut logged = String::new();
         loop {
@@ -76,6 +86,9 @@ impl Gateway {
                     let message = error.to_string();
                     if message != logged {
                         tracing::info!(%message, "waiting for the model services");
+                        if let Ok(mut because) = self.not_ready_because.write() {
+                            because.clone_from(&message);
+                        }
                         logged = message;
                     }
                 }
@@ -87,20 +100,16 @@ impl Gateway {
 
     async fn fetch_model(&self) -> Result<ModelNeeds, GatewayError> {
         let timeout = self.backends.call_timeout;
-        let (encoder, _) = self
-            .backends
-            .encoder
-            .call(timeout, self.backends.retries, |channel| async move {
+        let encoder = self
+            .agreed_model(&self.backends.encoder, |channel| async move {
                 self.backends
                     .encoder_client(channel)
                     .model_info(request(v1::ModelInfoRequest {}, timeout))
                     .await
             })
             .await?;
-        let (policy, _) = self
-            .backends
-            .policy
-            .call(timeout, self.backends.retries, |channel| async move {
+        let policy = self
+            .agreed_model(&self.backends.policy, |channel| async move {
                 self.backends
                     .policy_client(channel)
                     .model_info(request(v1::ModelInfoRequest {}, timeout))
@@ -116,13 +125,59 @@ impl Gateway {
         ModelNeeds::new(encoder)
     }
 
+    /// The model of `set`: ModelInfo from each of its replicas, all of which
+    /// that answer must name the same model, since a session's steps go to
+    /// any of them. A replica that does not answer is passed over here.
+    async fn agreed_model<F, Fut>(
+        &self,
+        set: &ReplicaSet,
+        mut ask: F,
+    ) -> Result<v1::ModelInfo, GatewayError>
+    where
+        F: FnMut(Channel) -> Fut,
+        Fut: std::future::Future<Output = Result<tonic::Response<v1::ModelInfo>, Status>>,
+    {
+        let timeout = self.backends.call_timeout;
+        let mut agreed: Option<(std::net::SocketAddr, v1::ModelInfo)> = None;
+        let mut unanswered = None;
+        for replica in set.all() {
+            let info = match set.call_on(&replica, timeout, &mut ask).await {
+                Ok(info) => info,
+                Err(error) => {
+                    unanswered = Some(error);
+                    continue;
+                }
+            };
+            match &agreed {
+                None => agreed = Some((replica.addr, info)),
+                Some((first, model)) if model.model_id != info.model_id => {
+                    return Err(GatewayError::Precondition(format!(
+                        "the {} replicas serve different models: {first} serves {} but {} serves {}",
+                        set.stage, model.model_id, replica.addr, info.model_id
+                    )));
+                }
+                Some(_) => {}
+            }
+        }
+        match (agreed, unanswered) {
+            (Some((_, info)), _) => Ok(info),
+            (None, Some(error)) => Err(error),
+            (None, None) => Err(GatewayError::NoReplica(set.stage)),
+        }
+    }
+
     fn model(&self) -> Result<Arc<ModelNeeds>, GatewayError> {
         self.model
             .read()
             .ok()
             .and_then(|m| m.clone())
             .ok_or_else(|| {
-                GatewayError::NotReady("the encoder and policy have not answered yet".into())
+                let because = self
+                    .not_ready_because
+                    .read()
+                    .map(|b| b.clone())
+                    .unwrap_or_default();
+                GatewayError::NotReady(because)
             })
     }
 
@@ -632,7 +687,12 @@ mod tests {
         ];
         let config = <Flags as clap::Parser>::parse_from(flags).config;
         let metrics = Metrics::new("gateway");
-        let gateway = Gateway::new(config, ApiKeys::default(), metrics.clone());
+        let gateway = Gateway::new(
+            config,
+            ApiKeys::default(),
+            cordvip_rpc::ClientTransport::plaintext(),
+            metrics.clone(),
+        );
         let client = Client("robot".into());
         let running = gateway.admit(&client);
         assert!(running.is_ok());

@@ -711,7 +711,10 @@ mod tests {
             #[command(flatten)]
             config: crate::config::GatewayConfig,
         }
-        let backends = Backends::new(&<Flags as clap::Parser>::parse_from(["gateway"]).config);
+        let backends = Backends::new(
+            &<Flags as clap::Parser>::parse_from(["gateway"]).config,
+            cordvip_rpc::ClientTransport::plaintext(),
+        );
         let model = needs(&["object_point_cloud"], 1024);
         let named = [("bowl".to_owned(), 200)];
         let pipeline = Pipeline {

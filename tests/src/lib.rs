@@ -11,6 +11,7 @@ use std::net::SocketAddr;
 
 use clap::Parser;
 use cordvip_pointcloud::PointCloudConfig;
+use cordvip_rpc::ClientTransport;
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 use tonic::transport::Channel;
@@ -37,14 +38,51 @@ impl PointCloudServer {
     /// Starts the service with `flags`; the listener is bound when this
     /// returns, so calls need no retry loop.
     pub async fn start(flags: &[&str]) -> Self {
+        Self::start_over(flags, ClientTransport::plaintext()).await
+    }
+
+    /// [`Self::start`] for a service the tests reach over `transport`
+    /// (one started with `--tls-cert`).
+    pub async fn start_over(flags: &[&str], transport: ClientTransport) -> Self {
         let config = pointcloud_config(flags);
-        Self::spawn(|listener, stopped| {
+        Self::spawn_over(transport, |listener, stopped| {
             cordvip_pointcloud::serve(listener, config, async {
                 let _ = stopped.await;
             })
         })
         .await
     }
+}
+
+/// A loopback port nobody listens on now (bound, then released).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// `GET path` as one HTTP/1.1 request on a fresh connection (a
+/// `/metrics` endpoint); the whole reply, headers and body.
+pub async fn http_get(addr: SocketAddr, path: &str) -> String {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let exchange = async {
+        let mut stream = tokio::net::TcpStream::connect(addr).await.unwrap();
+        stream
+            .write_all(
+                format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n")
+                    .as_bytes(),
+            )
+            .await
+            .unwrap();
+        let mut reply = String::new();
+        stream.read_to_string(&mut reply).await.unwrap();
+        reply
+    };
+    tokio::time::timeout(std::time::Duration::from_secs(10), exchange)
+        .await
+        .expect("metrics endpoint answered within 10 s")
 }
 
 /// The 22-vector in the contract order with every joint at `value`.
@@ -58,12 +96,22 @@ pub const CUP_OBJ: &[u8] = include_bytes!("../../assets/objects/cup.obj");
 /// A service on 127.0.0.1:<ephemeral>, stopped when dropped.
 pub struct TestServer<E> {
     pub addr: SocketAddr,
+    /// How the tests' clients reach it: plaintext unless it serves TLS.
+    pub transport: ClientTransport,
     stop: Option<oneshot::Sender<()>>,
     task: JoinHandle<Result<(), E>>,
 }
 
 impl<E: std::fmt::Debug + Send + 'static> TestServer<E> {
     async fn spawn<F, Fut>(serve: F) -> Self
+    where
+        F: FnOnce(tokio::net::TcpListener, oneshot::Receiver<()>) -> Fut,
+        Fut: std::future::Future<Output = Result<(), E>> + Send + 'static,
+    {
+        Self::spawn_over(ClientTransport::plaintext(), serve).await
+    }
+
+    async fn spawn_over<F, Fut>(transport: ClientTransport, serve: F) -> Self
     where
         F: FnOnce(tokio::net::TcpListener, oneshot::Receiver<()>) -> Fut,
         Fut: std::future::Future<Output = Result<(), E>> + Send + 'static,
@@ -76,17 +124,19 @@ impl<E: std::fmt::Debug + Send + 'static> TestServer<E> {
         let task = tokio::spawn(serve(listener, stopped));
         Self {
             addr,
+            transport,
             stop: Some(stop),
             task,
         }
     }
 
     pub fn endpoint(&self) -> String {
-        format!("http://{}", self.addr)
+        format!("{}://{}", self.transport.scheme(), self.addr)
     }
 
     pub async fn channel(&self) -> Channel {
-        Channel::from_shared(self.endpoint())
+        self.transport
+            .endpoint(&self.addr.to_string())
             .expect("endpoint")
             .connect()
             .await
@@ -176,8 +226,16 @@ pub fn model_flags(
 
 /// Starts the encoder service and waits until it is SERVING.
 pub async fn start_encoder(flags: &[String]) -> TestServer<cordvip_encoder::ServeError> {
+    start_encoder_over(flags, ClientTransport::plaintext()).await
+}
+
+/// [`start_encoder`] for a service the tests reach over `transport`.
+pub async fn start_encoder_over(
+    flags: &[String],
+    transport: ClientTransport,
+) -> TestServer<cordvip_encoder::ServeError> {
     let config: cordvip_encoder::EncoderConfig = parse_flags("encoder", flags);
-    let mut server = TestServer::spawn(|listener, stopped| {
+    let mut server = TestServer::spawn_over(transport, |listener, stopped| {
         cordvip_encoder::serve(listener, config, async {
             let _ = stopped.await;
         })
@@ -189,8 +247,16 @@ pub async fn start_encoder(flags: &[String]) -> TestServer<cordvip_encoder::Serv
 
 /// Starts the policy service and waits until it is SERVING.
 pub async fn start_policy(flags: &[String]) -> TestServer<cordvip_policy::ServeError> {
+    start_policy_over(flags, ClientTransport::plaintext()).await
+}
+
+/// [`start_policy`] for a service the tests reach over `transport`.
+pub async fn start_policy_over(
+    flags: &[String],
+    transport: ClientTransport,
+) -> TestServer<cordvip_policy::ServeError> {
     let config: cordvip_policy::PolicyConfig = parse_flags("policy", flags);
-    let mut server = TestServer::spawn(|listener, stopped| {
+    let mut server = TestServer::spawn_over(transport, |listener, stopped| {
         cordvip_policy::serve(listener, config, async {
             let _ = stopped.await;
         })

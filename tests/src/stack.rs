@@ -5,12 +5,13 @@ use cordvip_bundle::testing::TinySpec;
 use cordvip_proto::convert::encode_pose;
 use cordvip_proto::v1;
 use cordvip_proto::v1::gateway_client::GatewayClient;
+use cordvip_rpc::ClientTransport;
 use nalgebra::Isometry3;
 use tonic::transport::Channel;
 
 use crate::{
-    CUP_OBJ, PointCloudServer, TestServer, model_flags, parse_flags, start_encoder, start_policy,
-    tiny_bundle,
+    CUP_OBJ, PointCloudServer, TestServer, model_flags, parse_flags, start_encoder_over,
+    start_policy_over, tiny_bundle,
 };
 
 pub type GatewayServer = TestServer<cordvip_gateway::ServeError>;
@@ -18,15 +19,26 @@ pub type GatewayServer = TestServer<cordvip_gateway::ServeError>;
 /// Starts the gateway with `flags` and waits until it is SERVING (it saw
 /// the encoder and policy answer for the same model).
 pub async fn start_gateway(flags: &[String]) -> GatewayServer {
+    start_gateway_over(flags, ClientTransport::plaintext()).await
+}
+
+/// [`start_gateway`] for a gateway the tests reach over `transport`.
+pub async fn start_gateway_over(flags: &[String], transport: ClientTransport) -> GatewayServer {
+    let mut server = spawn_gateway_over(flags, transport).await;
+    server.wait_serving(cordvip_gateway::SERVICE_NAME).await;
+    server
+}
+
+/// Starts the gateway with `flags` without waiting for it to turn SERVING,
+/// for tests of a gateway that must not.
+pub async fn spawn_gateway_over(flags: &[String], transport: ClientTransport) -> GatewayServer {
     let config: cordvip_gateway::GatewayConfig = parse_flags("gateway", flags);
-    let mut server = TestServer::spawn(|listener, stopped| {
+    TestServer::spawn_over(transport, |listener, stopped| {
         cordvip_gateway::serve(listener, config, async {
             let _ = stopped.await;
         })
     })
-    .await;
-    server.wait_serving(cordvip_gateway::SERVICE_NAME).await;
-    server
+    .await
 }
 
 pub struct Stack {
@@ -41,6 +53,15 @@ pub struct Stack {
 /// The object every stack test registers.
 pub const CUP: &str = "cup";
 
+/// TLS of a whole test stack: every server (stages and gateway) gets
+/// `server_flags` (`--tls-cert`, `--tls-key`, ...) and the tests reach each
+/// over `client`. The default is plaintext everywhere.
+#[derive(Debug, Clone, Default)]
+pub struct StackTls {
+    pub server_flags: Vec<String>,
+    pub client: ClientTransport,
+}
+
 impl Stack {
     /// A stack with `policy_replicas` policy servers and `gateway_flags`
     /// added to the gateway's backend addresses.
@@ -49,13 +70,32 @@ impl Stack {
         policy_replicas: usize,
         gateway_flags: &[&str],
     ) -> Self {
+        Self::start_with_tls(
+            runtime,
+            policy_replicas,
+            gateway_flags,
+            &StackTls::default(),
+        )
+        .await
+    }
+
+    /// [`Self::start`] with every server serving `tls`; the gateway's own
+    /// TLS towards its backends (`--backend-tls-*`) is in `gateway_flags`.
+    pub async fn start_with_tls(
+        runtime: &cordvip_bundle::RuntimeConfig,
+        policy_replicas: usize,
+        gateway_flags: &[&str],
+        tls: &StackTls,
+    ) -> Self {
         let spec = TinySpec::default();
         let bundle = tiny_bundle(&spec);
-        let pointcloud = PointCloudServer::start(&[]).await;
-        let encoder = start_encoder(&model_flags(bundle.path(), runtime, &[])).await;
+        let server_flags: Vec<&str> = tls.server_flags.iter().map(String::as_str).collect();
+        let model = || model_flags(bundle.path(), runtime, &server_flags);
+        let pointcloud = PointCloudServer::start_over(&server_flags, tls.client.clone()).await;
+        let encoder = start_encoder_over(&model(), tls.client.clone()).await;
         let mut policies = Vec::new();
         for _ in 0..policy_replicas {
-            policies.push(start_policy(&model_flags(bundle.path(), runtime, &[])).await);
+            policies.push(start_policy_over(&model(), tls.client.clone()).await);
         }
         let policy_addrs: Vec<String> = policies.iter().map(|p| p.addr.to_string()).collect();
         let mut flags = vec![
@@ -69,7 +109,8 @@ impl Stack {
             "0.2".to_owned(),
         ];
         flags.extend(gateway_flags.iter().map(|s| (*s).to_owned()));
-        let gateway = start_gateway(&flags).await;
+        flags.extend(tls.server_flags.iter().cloned());
+        let gateway = start_gateway_over(&flags, tls.client.clone()).await;
         Self {
             spec,
             pointcloud,

@@ -300,6 +300,7 @@ async fn a_call_continues_through_the_policy_batcher(
         "predict",
         "queue_wait",
         "policy_batch",
+        "condition_film",
         "ddim_loop",
         "denoiser",
     ];
@@ -323,6 +324,7 @@ async fn a_call_continues_through_the_policy_batcher(
     assert_eq!(one("queue_wait").parent_span_id, predict.span_id);
     let batch = one("policy_batch");
     assert_eq!(batch.parent_span_id, predict.span_id);
+    assert_eq!(one("condition_film").parent_span_id, batch.span_id);
     let ddim_loop = one("ddim_loop");
     assert_eq!(ddim_loop.parent_span_id, batch.span_id);
     let steps = collector.in_trace(TRACE_ID, "denoiser");

@@ -7,8 +7,10 @@
 //!   default (the shipped bundle), every service and each policy replica
 //!   asked over gRPC from inside the compose network, the gateway through
 //!   its published port, the edge agent's episode on the simulated cell
-//!   through the gateway to its verdict, a span sent to the trace viewer
-//!   and read back, then `down -v`, always;
+//!   through the gateway to its verdict, one of its control steps found
+//!   in the trace viewer as one trace from the edge agent through the
+//!   gateway to every backend (deploy/docker/check-traces.py), then
+//!   `down -v`, always;
 //! - the Kubernetes manifests: rendered with `kubectl kustomize` and
 //!   validated offline against the Kubernetes JSON schemas, with broken
 //!   copies that must be refused.
@@ -55,6 +57,10 @@ const EDGE_SERVICE: &str = "edge";
 /// connects; the rest is start-up on a loaded machine.
 const EDGE_LIMIT: Duration = Duration::from_secs(5 * 60);
 const POLICY_REPLICAS: usize = 2;
+/// deploy/docker/check-traces.py polls the trace viewer for up to 60 s
+/// (its DEADLINE_SECS) and gives its verdict itself; this only stops an
+/// `exec` that hangs.
+const TRACE_CHECK_LIMIT: Duration = Duration::from_secs(90);
 /// The image the compose file builds and names.
 const IMAGE: &str = "cordvip:latest";
 
@@ -116,6 +122,16 @@ pub fn prepare_images(root: &Path, log: &Path) -> Result<(), String> {
         log.display()
     );
     Ok(())
+}
+
+/// `cargo xtask compose-smoke`: the images (those already built are kept)
+/// and the compose smoke test, without the rest of `cargo xtask test`,
+/// over the `cordvip` binary and `.venv` an earlier run left.
+pub fn prepare_and_smoke(root: &Path) -> Result<(), String> {
+    let target = root.join("target");
+    std::fs::create_dir_all(&target).map_err(|e| format!("{}: {e}", target.display()))?;
+    prepare_images(root, &target.join("xtask-images.log"))?;
+    smoke(root)
 }
 
 /// The compose smoke test, once [`prepare_images`] has run.
@@ -280,14 +296,16 @@ impl Stack<'_> {
         let verdict = self.wait_edge()?;
         eprintln!("compose: edge agent: {verdict}");
 
-        // The trace viewer takes a span over OTLP/gRPC and serves it back.
+        // One of the episode's steps, as the trace viewer holds it: one
+        // trace from the edge agent's step span through the gateway to the
+        // server span of every backend the step called.
         let script = std::fs::File::open(root.join("deploy/docker/check-traces.py"))
             .map_err(|e| format!("deploy/docker/check-traces.py: {e}"))?;
         let traces = run_captured(
             self.compose
                 .command(&["exec", "-T", "traces", "python", "-"])
                 .stdin(script),
-            SHORT_LIMIT,
+            TRACE_CHECK_LIMIT,
         )?;
         eprint!("compose: {traces}");
         Ok(())

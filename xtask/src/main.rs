@@ -59,13 +59,17 @@ fn main() -> ExitCode {
         Some("test") => run_all(),
         Some("up") => report(up(&args[1..])),
         Some("layers") => report(check_layers()),
+        Some("compose-smoke") => report(compose::prepare_and_smoke(&repository_root())),
         _ => {
-            eprintln!("usage: cargo xtask <up|test|layers>");
+            eprintln!("usage: cargo xtask <up|test|layers|compose-smoke>");
             eprintln!("  up      set up (.venv with the training and simulation packages, a");
             eprintln!("          release build) and run the main job, `cordvip up [ARGS]`");
             eprintln!("  test    fmt check, layer rules, the Python env (.venv), ruff, pytest,");
             eprintln!("          clippy -D warnings, cargo test (with ONNX Runtime from .venv)");
             eprintln!("  layers  check that library crates keep their dependency rules");
+            eprintln!("  compose-smoke");
+            eprintln!("          only the images and the compose smoke test, over the binary");
+            eprintln!("          (target/debug/cordvip) and .venv an earlier `test` left");
             ExitCode::from(64)
         }
     }

@@ -7,6 +7,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
+use cordvip_rpc::GatewayTlsArgs;
 use tonic::transport::Endpoint;
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
@@ -34,6 +35,10 @@ pub struct HealthArgs {
     /// all of them are SERVING.
     #[arg(long)]
     pub every_address: bool,
+    /// TLS towards the server asked (a server started with --tls-cert);
+    /// the same flags as the edge agent's towards the gateway.
+    #[command(flatten)]
+    pub tls: GatewayTlsArgs,
 }
 
 pub fn run(args: HealthArgs) -> Result<()> {
@@ -49,6 +54,7 @@ pub fn run(args: HealthArgs) -> Result<()> {
 /// Runs the check(s); `Ok` holds one `SERVING <addr> <service>` line per
 /// address asked, `Err` says which address is not SERVING and why.
 pub async fn check(args: &HealthArgs) -> Result<Vec<String>> {
+    let transport = args.tls.load()?;
     let timeout = Duration::from_secs(args.timeout_secs);
     let service = if args.service.is_empty() {
         "(whole server)"
@@ -58,14 +64,22 @@ pub async fn check(args: &HealthArgs) -> Result<Vec<String>> {
     if !args.every_address {
         // The connector resolves the name and tries each address in turn,
         // so `localhost` works whichever family the server listens on.
-        check_one(&args.addr, &args.service, timeout).await?;
+        let endpoint = transport
+            .endpoint(&args.addr)
+            .with_context(|| format!("--addr {:?}", args.addr))?;
+        check_one(endpoint, &args.addr, &args.service, timeout).await?;
         return Ok(vec![format!("SERVING {} {service}", args.addr)]);
     }
     let addrs = resolve(&args.addr, timeout).await?;
     let mut lines = Vec::with_capacity(addrs.len());
     let mut failures = Vec::new();
     for addr in &addrs {
-        match check_one(&addr.to_string(), &args.service, timeout).await {
+        // TLS verifies each address against the name asked for, as the
+        // gateway does for the replicas behind one name.
+        let endpoint = transport
+            .endpoint_at(*addr, &args.addr)
+            .with_context(|| format!("--addr {:?}", args.addr))?;
+        match check_one(endpoint, &addr.to_string(), &args.service, timeout).await {
             Ok(()) => lines.push(format!("SERVING {addr} {service}")),
             Err(error) => failures.push(format!("{error:#}")),
         }
@@ -101,15 +115,21 @@ async fn resolve(host_port: &str, timeout: Duration) -> Result<Vec<SocketAddr>> 
     Ok(addrs)
 }
 
-async fn check_one(host_port: &str, service: &str, timeout: Duration) -> Result<()> {
-    let endpoint = Endpoint::from_shared(format!("http://{host_port}"))
-        .with_context(|| format!("--addr {host_port:?} is not HOST:PORT"))?
-        .connect_timeout(timeout);
+/// One check of `endpoint`, named `host_port` in what it says.
+async fn check_one(
+    endpoint: Endpoint,
+    host_port: &str,
+    service: &str,
+    timeout: Duration,
+) -> Result<()> {
+    let endpoint = endpoint.connect_timeout(timeout);
     let asked = async {
-        let channel = endpoint
-            .connect()
-            .await
-            .map_err(|e| anyhow!("{host_port}: cannot connect: {}", source_chain(&e)))?;
+        let channel = endpoint.connect().await.map_err(|e| {
+            anyhow!(
+                "{host_port}: cannot connect: {}",
+                cordvip_rpc::error_chain(&e)
+            )
+        })?;
         let reply = HealthClient::new(channel)
             .check(HealthCheckRequest {
                 service: service.to_owned(),
@@ -134,19 +154,6 @@ async fn check_one(host_port: &str, service: &str, timeout: Duration) -> Result<
         Ok(other) => bail!("{host_port}: {}", other.as_str_name()),
         Err(_) => bail!("{host_port}: unknown serving status {status}"),
     }
-}
-
-/// A transport error's message with its causes ("transport error: Connection
-/// refused"), which tonic's Display alone leaves out.
-fn source_chain(error: &(dyn std::error::Error + 'static)) -> String {
-    let mut text = error.to_string();
-    let mut source = error.source();
-    while let Some(cause) = source {
-        text.push_str(": ");
-        text.push_str(&cause.to_string());
-        source = cause.source();
-    }
-    text
 }
 
 #[cfg(test)]

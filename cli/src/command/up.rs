@@ -308,6 +308,8 @@ impl Stack {
             service: service.to_owned(),
             timeout_secs: health::DEFAULT_TIMEOUT_SECS,
             every_address: false,
+            // The stack in this process serves plaintext on loopback.
+            tls: cordvip_rpc::GatewayTlsArgs::default(),
         };
         let deadline = tokio::time::Instant::now() + START_TIMEOUT;
         loop {

@@ -21,7 +21,8 @@ pub enum BundleError {
     /// `schema_version` is not one this reader implements.
     #[error(
         "{}: schema_version {found} is not supported: this reader knows schema_version {known} only \
-         (a bundle from a newer cordvip-train needs a newer service)",
+         (a bundle from a newer cordvip-train needs a newer service; an older one, \
+         `cordvip-train export` of its checkpoint again)",
         path.display()
     )]
     SchemaVersion {

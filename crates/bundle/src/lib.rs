@@ -1,4 +1,4 @@
-//! A CordViP model bundle (docs/model-bundle.md, schema v1): its manifest,
+//! A CordViP model bundle (docs/model-bundle.md, schema v2): its manifest,
 //! validated, and its ONNX graphs, opened with ONNX Runtime and checked
 //! against the manifest. Nothing about a model is assumed here: every
 //! shape, order, normalizer and scheduler setting comes from the manifest,
@@ -37,6 +37,7 @@ pub struct Bundle {
     pub library: PathBuf,
     pub frame_encoder: Option<Graph>,
     pub window_fusion: Option<Graph>,
+    pub condition_film: Option<Graph>,
     pub denoiser: Option<Graph>,
 }
 
@@ -49,7 +50,7 @@ impl Bundle {
     /// Loads the manifest (validating all of it and checking that every
     /// graph file exists) but opens only the graphs in `roles` that the
     /// bundle has: the encoder service needs no denoiser, the policy service
-    /// nothing else.
+    /// only condition_film and the denoiser.
     pub fn load_graphs(
         dir: &Path,
         config: &RuntimeConfig,
@@ -67,6 +68,7 @@ impl Bundle {
         };
         let frame_encoder = open(GraphRole::FrameEncoder)?;
         let window_fusion = open(GraphRole::WindowFusion)?;
+        let condition_film = open(GraphRole::ConditionFilm)?;
         let denoiser = open(GraphRole::Denoiser)?;
         tracing::info!(
             dir = %dir.display(),
@@ -80,6 +82,7 @@ impl Bundle {
             library,
             frame_encoder,
             window_fusion,
+            condition_film,
             denoiser,
         })
     }

@@ -30,15 +30,22 @@ fn a_written_manifest_reads_back_equal() {
 #[test]
 fn an_unknown_schema_version_says_which_it_found_and_which_it_knows() {
     let mut value = manifest_value(&TinySpec::default());
-    value["schema_version"] = 2.into();
+    value["schema_version"] = 3.into();
     // A newer writer may add keys; the version refusal must come first.
     value["new_section"] = serde_json::json!({"x": 1});
     let message = refusal(&value);
     assert!(
-        message.contains("schema_version 2 is not supported"),
+        message.contains("schema_version 3 is not supported"),
         "{message}"
     );
-    assert!(message.contains("knows schema_version 1"), "{message}");
+    assert!(message.contains("knows schema_version 2"), "{message}");
+    // A version-1 bundle (one denoiser taking the condition) is refused the same way.
+    value["schema_version"] = 1.into();
+    let message = refusal(&value);
+    assert!(
+        message.contains("schema_version 1 is not supported"),
+        "{message}"
+    );
 
     value.as_object_mut().unwrap().remove("schema_version");
     let message = refusal(&value);
@@ -153,6 +160,23 @@ fn inconsistent_manifests_are_refused_naming_the_key() {
             "graphs.denoiser.inputs[1].dtype",
             "timestep must be int64",
         ),
+        (
+            |v| v["film_condition_dim"] = 2.into(),
+            "graphs.condition_film.outputs[0].shape",
+            "film_condition",
+        ),
+        (
+            |v| v["graphs"]["denoiser"]["inputs"][2]["name"] = "condition".into(),
+            "graphs.denoiser.inputs",
+            "film_condition",
+        ),
+        (
+            |v| {
+                v.as_object_mut().unwrap().remove("film_condition_dim");
+            },
+            "film_condition_dim",
+            "missing field",
+        ),
     ];
     for (edit, key, needle) in cases {
         let mut value = manifest_value(&TinySpec::default());
@@ -261,9 +285,13 @@ fn a_loaded_bundle_runs_its_graphs_with_checked_outputs() {
         ..TinySpec::default()
     };
     spec.write_bundle(dir.path()).unwrap();
-    let mut bundle = Bundle::load_graphs(dir.path(), &runtime, &[GraphRole::Denoiser]).unwrap();
+    let mut bundle = Bundle::load_graphs(
+        dir.path(),
+        &runtime,
+        &[GraphRole::ConditionFilm, GraphRole::Denoiser],
+    )
+    .unwrap();
     assert!(bundle.frame_encoder.is_none() && bundle.window_fusion.is_none());
-    let denoiser = bundle.denoiser.as_mut().unwrap();
     let (batch, h, c) = (2, spec.horizon, spec.condition_dim());
     let sample: Vec<f32> = (0..batch * h * 22)
         .map(|i| (i as f32 * 0.37).sin())
@@ -271,6 +299,24 @@ fn a_loaded_bundle_runs_its_graphs_with_checked_outputs() {
     let condition: Vec<f32> = (0..batch * c)
         .map(|i| (i as f32 * 0.11).cos() * 0.3)
         .collect();
+    let film = bundle
+        .condition_film
+        .as_mut()
+        .unwrap()
+        .run(
+            batch,
+            vec![(
+                "condition",
+                InputData::F32 {
+                    shape: vec![batch, c],
+                    values: condition.clone(),
+                },
+            )],
+        )
+        .unwrap()
+        .remove(0);
+    assert_eq!(film.shape, [batch, 1]);
+    let denoiser = bundle.denoiser.as_mut().unwrap();
     let outputs = denoiser
         .run(
             batch,
@@ -290,10 +336,10 @@ fn a_loaded_bundle_runs_its_graphs_with_checked_outputs() {
                     },
                 ),
                 (
-                    "condition",
+                    "film_condition",
                     InputData::F32 {
-                        shape: vec![batch, c],
-                        values: condition.clone(),
+                        shape: film.shape.clone(),
+                        values: film.values.clone(),
                     },
                 ),
             ],
@@ -331,10 +377,10 @@ fn a_loaded_bundle_runs_its_graphs_with_checked_outputs() {
                     },
                 ),
                 (
-                    "condition",
+                    "film_condition",
                     InputData::F32 {
-                        shape: vec![1, c],
-                        values: vec![0.0; c],
+                        shape: vec![1, 1],
+                        values: vec![0.0],
                     },
                 ),
             ],

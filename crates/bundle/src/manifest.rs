@@ -1,4 +1,4 @@
-//! `manifest.json`, schema version 1 (docs/model-bundle.md), and its checks.
+//! `manifest.json`, schema version 2 (docs/model-bundle.md), and its checks.
 //!
 //! Reading happens in three steps so that each refusal says the right thing:
 //! the version is read first (a newer bundle is refused as "newer", not as
@@ -16,7 +16,7 @@ use crate::error::BundleError;
 use crate::normalizer::Affine;
 
 /// The only `schema_version` this reader implements.
-pub const SCHEMA_VERSION: u32 = 1;
+pub const SCHEMA_VERSION: u32 = 2;
 pub const MANIFEST_FILE: &str = "manifest.json";
 
 /// The 22-joint contract order (proto `JointIndex`), as the built-in robot
@@ -41,6 +41,9 @@ pub struct Manifest {
     pub observation: Observation,
     pub action: Action,
     pub condition_dim: usize,
+    /// Width of condition_film's output: every U-Net block's FiLM scale and
+    /// bias terms that do not depend on the diffusion step.
+    pub film_condition_dim: usize,
     pub normalizer: Normalizers,
     pub scheduler: SchedulerConfig,
     pub graphs: Graphs,
@@ -340,6 +343,10 @@ pub struct Graphs {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub frame_encoder: Option<GraphSpec>,
     pub window_fusion: GraphSpec,
+    /// Run once per inference: the condition's FiLM terms, which the
+    /// denoiser would otherwise recompute (and stream the weights of) at
+    /// every DDIM step.
+    pub condition_film: GraphSpec,
     pub denoiser: GraphSpec,
 }
 
@@ -348,16 +355,23 @@ pub struct Graphs {
 pub enum GraphRole {
     FrameEncoder,
     WindowFusion,
+    ConditionFilm,
     Denoiser,
 }
 
 impl GraphRole {
-    pub const ALL: [GraphRole; 3] = [Self::FrameEncoder, Self::WindowFusion, Self::Denoiser];
+    pub const ALL: [GraphRole; 4] = [
+        Self::FrameEncoder,
+        Self::WindowFusion,
+        Self::ConditionFilm,
+        Self::Denoiser,
+    ];
 
     pub fn as_str(self) -> &'static str {
         match self {
             Self::FrameEncoder => "frame_encoder",
             Self::WindowFusion => "window_fusion",
+            Self::ConditionFilm => "condition_film",
             Self::Denoiser => "denoiser",
         }
     }
@@ -367,6 +381,7 @@ impl GraphRole {
 pub mod names {
     pub const FRAME_FEATURES: &str = "frame_features";
     pub const CONDITION: &str = "condition";
+    pub const FILM_CONDITION: &str = "film_condition";
     pub const CONTACT: &str = "contact";
     pub const SAMPLE: &str = "sample";
     pub const TIMESTEP: &str = "timestep";
@@ -378,6 +393,7 @@ impl Graphs {
         match role {
             GraphRole::FrameEncoder => self.frame_encoder.as_ref(),
             GraphRole::WindowFusion => Some(&self.window_fusion),
+            GraphRole::ConditionFilm => Some(&self.condition_film),
             GraphRole::Denoiser => Some(&self.denoiser),
         }
     }
@@ -501,6 +517,9 @@ impl Manifest {
         }
         if self.condition_dim < 1 {
             return fail("condition_dim", "must be >= 1".into());
+        }
+        if self.film_condition_dim < 1 {
+            return fail("film_condition_dim", "must be >= 1".into());
         }
         self.validate_inputs()?;
         self.validate_normalizers()?;
@@ -771,11 +790,23 @@ impl Manifest {
             std::slice::from_ref(&condition),
             &[contact],
         )?;
+        let film = spec(
+            names::FILM_CONDITION,
+            batched(&[self.film_condition_dim]),
+            f32_,
+        );
+        check_graph(
+            "condition_film",
+            &self.graphs.condition_film,
+            &[condition],
+            std::slice::from_ref(&film),
+            &[],
+        )?;
         let action = batched(&[a.horizon, a.action_dim]);
         let denoiser_inputs = [
             spec(names::SAMPLE, action.clone(), f32_),
             spec(names::TIMESTEP, vec![Dim::Batch], DType::Int64),
-            condition,
+            film,
         ];
         check_graph(
             "denoiser",

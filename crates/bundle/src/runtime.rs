@@ -80,6 +80,13 @@ pub struct RuntimeConfig {
     /// Threads inside one operator; 0 lets ONNX Runtime choose (one per
     /// core).
     pub intra_op_threads: usize,
+    /// Whether a session's idle intra-op threads spin for more work instead
+    /// of sleeping. Off by default: every session has its own pool, so a
+    /// pool that just finished (condition_film, or another service's on
+    /// the same host) spins on cores the running one needs. Measured on
+    /// the 2-core CI machine: condition_film + 10 denoiser calls took
+    /// 107 ms with spinning and 68 ms without (BENCHMARKS.md).
+    pub intra_op_spinning: bool,
 }
 
 /// The loaded library and the process's environment.
@@ -244,6 +251,9 @@ pub(crate) fn open_session(
             .with_intra_threads(config.intra_op_threads)
             .map_err(|e| load_error(format!("intra-op threads: {e}")))?;
     }
+    builder = builder
+        .with_intra_op_spinning(config.intra_op_spinning)
+        .map_err(|e| load_error(format!("intra-op spinning: {e}")))?;
     let providers = execution_providers(config)?;
     if !providers.is_empty() {
         builder = builder.with_execution_providers(providers).map_err(|e| {

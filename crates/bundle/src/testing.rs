@@ -7,7 +7,9 @@
 //! - frame_encoder: `tanh(concat(mean(hand), mean(object)) @ W)`
 //! - window_fusion: `condition = concat(flatten(features), flatten(joint_states))`,
 //!   `contact = sigmoid(mean(features, last axis) * ramp)`
-//! - denoiser: `tanh(0.5 * sample + mean(condition) + 0.01 * timestep)`
+//! - condition_film: `film_condition = [mean(condition)]`
+//! - denoiser: `tanh(0.5 * sample + film_condition + 0.01 * timestep)`, so
+//!   the two compose to [`reference_denoiser`] of the condition
 //!
 //! The ONNX messages are the few fields of onnx.proto (proto2) these graphs
 //! need, declared with prost under their onnx.proto field numbers.
@@ -405,6 +407,7 @@ impl TinySpec {
                 execute_from: self.execute_from,
             },
             condition_dim: self.condition_dim(),
+            film_condition_dim: 1,
             normalizer: Normalizers {
                 hand_point_cloud: self.with_frame_encoder.then(|| cloud(2.0, 0.1)),
                 object_point_cloud: self.with_frame_encoder.then(|| cloud(4.0, -0.2)),
@@ -451,12 +454,17 @@ impl TinySpec {
                     ],
                     outputs: fusion_outputs,
                 },
+                condition_film: GraphSpec {
+                    file: "condition_film.onnx".into(),
+                    inputs: vec![t(names::CONDITION, batched(&[self.condition_dim()]), f32_)],
+                    outputs: vec![t(names::FILM_CONDITION, batched(&[1]), f32_)],
+                },
                 denoiser: GraphSpec {
                     file: "denoiser.onnx".into(),
                     inputs: vec![
                         t(names::SAMPLE, action.clone(), f32_),
                         t(names::TIMESTEP, vec![Dim::Batch], DType::Int64),
-                        t(names::CONDITION, batched(&[self.condition_dim()]), f32_),
+                        t(names::FILM_CONDITION, batched(&[1]), f32_),
                     ],
                     outputs: vec![t(names::PREDICTION, action, f32_)],
                 },
@@ -577,6 +585,25 @@ impl TinySpec {
                 fusion_init,
             ),
         )?;
+        write(
+            "condition_film.onnx",
+            model(
+                "condition_film",
+                vec![node(
+                    "ReduceMean",
+                    &[names::CONDITION],
+                    names::FILM_CONDITION,
+                    vec![ints("axes", &[1]), int("keepdims", 1)],
+                )],
+                vec![value_info(
+                    names::CONDITION,
+                    f32_,
+                    &batched(&[self.condition_dim()]),
+                )],
+                vec![value_info(names::FILM_CONDITION, f32_, &batched(&[1]))],
+                vec![],
+            ),
+        )?;
         let action = batched(&[self.horizon, JOINTS]);
         write(
             "denoiser.onnx",
@@ -584,12 +611,11 @@ impl TinySpec {
                 "denoiser",
                 vec![
                     node(
-                        "ReduceMean",
-                        &[names::CONDITION],
-                        "cond_mean",
-                        vec![ints("axes", &[1]), int("keepdims", 1)],
+                        "Reshape",
+                        &[names::FILM_CONDITION, "to_b11"],
+                        "cond_b11",
+                        vec![],
                     ),
-                    node("Reshape", &["cond_mean", "to_b11"], "cond_b11", vec![]),
                     node(
                         "Cast",
                         &[names::TIMESTEP],
@@ -606,7 +632,7 @@ impl TinySpec {
                 vec![
                     value_info(names::SAMPLE, f32_, &action),
                     value_info(names::TIMESTEP, DType::Int64, &[Dim::Batch]),
-                    value_info(names::CONDITION, f32_, &batched(&[self.condition_dim()])),
+                    value_info(names::FILM_CONDITION, f32_, &batched(&[1])),
                 ],
                 vec![value_info(names::PREDICTION, f32_, &action)],
                 vec![
@@ -661,7 +687,7 @@ impl TinySpec {
     }
 }
 
-/// The denoiser's function for one item.
+/// condition_film then the denoiser, for one item.
 pub fn reference_denoiser(sample: &[f32], timestep: i64, condition: &[f32]) -> Vec<f32> {
     let c = condition.iter().sum::<f32>() / condition.len() as f32;
     sample

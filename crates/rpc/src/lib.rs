@@ -3,7 +3,10 @@
 //! struct, flattened into each service's config), `grpc.health.v1`, server
 //! reflection over the CordViP descriptors, TCP_NODELAY on accepted sockets,
 //! a server span per call under the caller's W3C trace context (and RPC
-//! metrics, with [`serve_with_metrics`]), and one shutdown signal.
+//! metrics, with [`serve_with_metrics`]), one shutdown signal, and optional
+//! TLS on both ends ([`tls`]).
+
+pub mod tls;
 
 use std::future::Future;
 use std::net::SocketAddr;
@@ -13,16 +16,19 @@ use futures::FutureExt;
 use tokio::net::TcpListener;
 use tonic::body::Body;
 use tonic::server::NamedService;
+use tonic::transport::ServerTlsConfig;
 use tonic::transport::server::TcpIncoming;
 use tonic_health::server::HealthReporter;
 
+pub use tls::{BackendTlsArgs, ClientTransport, GatewayTlsArgs, ServerTlsArgs, TlsError};
 pub use tonic_health::ServingStatus;
 
 /// Default largest message a server accepts or sends. A 640×480 RGB-D frame
 /// is about 1.5 MB; a window of four with colour fits easily.
 pub const DEFAULT_MAX_MESSAGE_BYTES: usize = 16 * 1024 * 1024;
 
-/// Where a server listens and how large its messages may be.
+/// Where a server listens, how large its messages may be, and whether it
+/// serves TLS.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ServerArgs {
     /// Address to listen on. Loopback unless told otherwise: exposing a
@@ -33,6 +39,8 @@ pub struct ServerArgs {
     /// OUT_OF_RANGE before they are decoded.
     #[arg(long, value_name = "BYTES", default_value_t = DEFAULT_MAX_MESSAGE_BYTES)]
     pub max_message_bytes: usize,
+    #[command(flatten)]
+    pub tls: ServerTlsArgs,
 }
 
 impl ServerArgs {
@@ -60,10 +68,26 @@ pub enum RpcError {
         #[source]
         source: std::io::Error,
     },
+    #[error("server TLS: {0}")]
+    Tls(#[from] TlsError),
     #[error("reflection service: {0}")]
     Reflection(#[from] tonic_reflection::server::Error),
     #[error("server: {0}")]
     Transport(#[from] tonic::transport::Error),
+}
+
+/// An error and its causes on one line ("transport error: tcp connect
+/// error: Connection refused"): tonic's transport errors say only
+/// "transport error" at the top.
+pub fn error_chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(cause) = source {
+        text.push_str(": ");
+        text.push_str(&cause.to_string());
+        source = cause.source();
+    }
+    text
 }
 
 pub async fn bind(addr: SocketAddr) -> Result<TcpListener, RpcError> {
@@ -114,10 +138,12 @@ pub async fn mark_serving(reporter: &HealthReporter, service_name: &str) {
 }
 
 /// Serves `service` with health and reflection on `listener` until
-/// `shutdown` completes, then drains in-flight calls. Every call gets a
-/// server span ([`GrpcServerLayer`]).
+/// `shutdown` completes, then drains in-flight calls; over TLS when `tls`
+/// is given ([`ServerTlsArgs::load`]). Every call gets a server span
+/// ([`GrpcServerLayer`]).
 pub async fn serve<S, H>(
     listener: TcpListener,
+    tls: Option<ServerTlsConfig>,
     health: H,
     service: S,
     shutdown: impl Future<Output = ()> + Send,
@@ -128,14 +154,24 @@ where
     H: RoutedService,
     H::Future: Send + 'static,
 {
-    serve_layered(listener, health, service, GrpcServerLayer::new(), shutdown).await
+    serve_layered(
+        listener,
+        tls,
+        health,
+        service,
+        GrpcServerLayer::new(),
+        shutdown,
+    )
+    .await
 }
 
 /// [`serve`], also counting and timing every call in `metrics`, and
-/// serving `metrics` at `GET /metrics` on `metrics_listener` when given;
-/// both stop on `shutdown`.
+/// serving `metrics` at `GET /metrics` on `metrics_listener` when given
+/// (plain HTTP even when the gRPC listener serves TLS); both stop on
+/// `shutdown`.
 pub async fn serve_with_metrics<S, H>(
     listener: TcpListener,
+    tls: Option<ServerTlsConfig>,
     health: H,
     service: S,
     metrics: Metrics,
@@ -150,7 +186,7 @@ where
 {
     let shutdown = shutdown.shared();
     let layer = GrpcServerLayer::with_metrics(metrics.clone());
-    let grpc = serve_layered(listener, health, service, layer, shutdown.clone());
+    let grpc = serve_layered(listener, tls, health, service, layer, shutdown.clone());
     let Some(metrics_listener) = metrics_listener else {
         return grpc.await;
     };
@@ -176,17 +212,21 @@ pub struct Starting {
     /// The service's metrics, for its engine to record stages in.
     pub metrics: Metrics,
     metrics_listener: Option<TcpListener>,
+    tls: Option<ServerTlsConfig>,
 }
 
 impl Starting {
     /// `service_name` is the gRPC name health checks ask about,
-    /// `telemetry_name` the name in metrics; `metrics_listen` binds
-    /// `/metrics` now, so a taken port fails the start at once.
+    /// `telemetry_name` the name in metrics; `server`'s TLS files are read
+    /// and `metrics_listen` bound now, so a bad file or a taken port fails
+    /// the start at once, before the engine loads.
     pub async fn new(
         service_name: &'static str,
         telemetry_name: &str,
+        server: &ServerArgs,
         metrics_listen: Option<SocketAddr>,
     ) -> Result<Self, RpcError> {
+        let tls = server.tls.load()?;
         let metrics_listener = bind_optional(metrics_listen).await?;
         let (reporter, health) = health_reporter_for(service_name).await;
         Ok(Self {
@@ -195,6 +235,7 @@ impl Starting {
             health,
             metrics: Metrics::new(telemetry_name),
             metrics_listener,
+            tls,
         })
     }
 
@@ -212,10 +253,12 @@ impl Starting {
     {
         mark_serving(&self.reporter, self.service_name).await;
         if let Ok(addr) = listener.local_addr() {
-            tracing::info!(%addr, service = self.service_name, "serving");
+            let tls = self.tls.is_some();
+            tracing::info!(%addr, service = self.service_name, tls, "serving");
         }
         serve_with_metrics(
             listener,
+            self.tls,
             self.health,
             service,
             self.metrics,
@@ -255,6 +298,7 @@ impl<T> RoutedService for T where
 
 async fn serve_layered<S, H>(
     listener: TcpListener,
+    tls: Option<ServerTlsConfig>,
     health: H,
     service: S,
     layer: GrpcServerLayer,
@@ -272,7 +316,11 @@ where
         .build_v1()?;
     // Nagle's algorithm on accepted sockets costs ~4x in unary latency.
     let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
-    tonic::transport::Server::builder()
+    let mut server = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        server = server.tls_config(tls)?;
+    }
+    server
         .layer(layer)
         .add_service(health)
         .add_service(reflection)

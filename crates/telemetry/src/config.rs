@@ -24,8 +24,9 @@ pub struct TelemetryArgs {
     /// exported.
     #[arg(long, env = "CORDVIP_OTLP_ENDPOINT", value_name = "URL")]
     pub otlp_endpoint: Option<String>,
-    /// Address of the Prometheus `/metrics` endpoint (plain HTTP). Default:
-    /// none, no metrics server.
+    /// Address of the Prometheus `/metrics` endpoint: plain HTTP, also when
+    /// the service serves gRPC over TLS (keep it on a private address).
+    /// Default: none, no metrics server.
     #[arg(long, env = "CORDVIP_METRICS_LISTEN", value_name = "ADDR")]
     pub metrics_listen: Option<SocketAddr>,
     /// Fraction (0 to 1) of traces recorded when this service starts one;

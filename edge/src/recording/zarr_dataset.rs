@@ -549,10 +549,14 @@ fn sync_tree(dir: &Path) -> std::io::Result<()> {
     std::fs::File::open(dir)?.sync_all()?;
     let mut parent = dir.parent();
     for _ in 0..4 {
-        if let Some(p) = parent {
-            std::fs::File::open(p)?.sync_all()?;
-            parent = p.parent();
+        let Some(p) = parent else { break };
+        // A relative path's last parent is "": the current directory.
+        if p.as_os_str().is_empty() {
+            std::fs::File::open(".")?.sync_all()?;
+            break;
         }
+        std::fs::File::open(p)?.sync_all()?;
+        parent = p.parent();
     }
     Ok(())
 }
@@ -602,6 +606,13 @@ mod tests {
 
     use super::*;
     use crate::recording::{EpisodeClouds, ObjectTrackData};
+
+    #[test]
+    fn a_relative_dataset_path_is_synced_up_to_the_current_directory() {
+        // `cargo test` runs in the crate's folder, which holds `src/recording`: its parents
+        // are `src` and then "", which names the current directory.
+        sync_tree(Path::new("src/recording")).unwrap();
+    }
 
     /// An episode of `frames` frames whose values encode (episode, frame).
     fn episode(id: &str, index: usize, frames: usize, with_clouds: bool) -> Episode {

@@ -7,8 +7,6 @@ without it they are skipped, unless CORDVIP_REQUIRE_BINARY=1 makes that a failur
 
 import dataclasses
 import json
-import os
-from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
@@ -43,16 +41,6 @@ SHIPPED_BUNDLE = ASSETS_DIR / "bundles" / "pickplace-small"
 # The LEAP hand's farthest surface point from the palm frame's origin is ~0.17 m (finger tips
 # stretched); a cloud made for other joints than the recorded ones would be far off.
 HAND_REACH_FROM_PALM_M = 0.2
-
-
-@pytest.fixture(scope="module")
-def cordvip_binary() -> Path:
-    try:
-        return find_cordvip_binary()
-    except DemoError as err:
-        if os.environ.get("CORDVIP_REQUIRE_BINARY") == "1":
-            pytest.fail(f"CORDVIP_REQUIRE_BINARY=1 but {err}")
-        pytest.skip(f"{err}; CORDVIP_REQUIRE_BINARY=1 makes this a failure")
 
 
 @pytest.fixture(scope="module")

@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 
 from cordvip.sim.cli import EXIT_USAGE, build_parser, main
-from cordvip.sim.demos import DemoError, find_cordvip_binary
 from cordvip.sim.evaluate import (
     MANIFEST_FILE,
     EvalError,
@@ -244,7 +243,8 @@ def test_tasks_and_object_points_default_to_what_the_bundle_records():
     [method] = options_from_args(eval_args("--bundle", f"c={SHIPPED_BUNDLE}", *binary)).methods
     assert method.tasks == ("pickplace",)
     assert method.object_points == (("toy", 312), ("bowl", 200))
-    assert method.model_id == "cordvip-custom-7a1814d6"
+    shipped_manifest = json.loads((SHIPPED_BUNDLE / "manifest.json").read_text())
+    assert method.model_id == shipped_manifest["model_id"]
     flags = ["--task", "flipcup", "--task", "pickplace", "--task", "flipcup",
              "--object-points", "bowl=200"]  # fmt: skip
     options = options_from_args(eval_args("--bundle", f"c={SHIPPED_BUNDLE}", *binary, *flags))
@@ -445,23 +445,8 @@ def started_so_far(tmp_path: Path) -> list[dict]:
 # ---- the real stack -------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def cordvip_binary() -> Path:
-    try:
-        binary = find_cordvip_binary()
-    except DemoError as err:
-        if os.environ.get("CORDVIP_REQUIRE_BINARY") == "1":
-            pytest.fail(f"CORDVIP_REQUIRE_BINARY=1 but {err}")
-        pytest.skip(f"{err}; CORDVIP_REQUIRE_BINARY=1 makes this a failure")
-    usage = subprocess.run(
-        [binary, "edge", "--help"], capture_output=True, text=True, timeout=60, check=True
-    ).stdout
-    if "--episodes" not in usage:
-        pytest.skip(f"{binary} edge has no --episodes yet")
-    return binary
-
-
-def test_eval_runs_the_shipped_bundle_through_the_served_stack(cordvip_binary, tmp_path, capsys):
+def test_eval_runs_the_shipped_bundle_through_the_served_stack(edge_binary_with, tmp_path, capsys):
+    cordvip_binary = edge_binary_with("--episodes")
     out = tmp_path / "out"
     argv = ["eval", "--bundle", f"cordvip={SHIPPED_BUNDLE}", "--task", "pickplace",
             "--trials", "1", "--seed", "0", "--object-points", "bowl=200", "--max-steps", "20",

@@ -7,10 +7,10 @@ from cordvip.train.config import JOINT_NAMES
 from cordvip.train.export import BundleError, declared_io, export_bundle, load_policy, verify_bundle
 from cordvip.train.workspace import Workspace
 
-# Top-level and nested keys of docs/model-bundle.md, schema version 1.
+# Top-level and nested keys of docs/model-bundle.md, schema version 2.
 MANIFEST_KEYS = {
     "schema_version", "model_id", "method", "preset", "created_by", "observation", "action",
-    "condition_dim", "normalizer", "scheduler", "graphs",
+    "condition_dim", "film_condition_dim", "normalizer", "scheduler", "graphs",
 }  # fmt: skip
 OBSERVATION_KEYS = {
     "n_obs_steps", "joint_names", "hand_points", "object_points", "scene_points",
@@ -37,6 +37,7 @@ def test_graphs_reproduce_torch(cordvip_bundle):
         "frame_encoder.frame_features",
         "window_fusion.condition",
         "window_fusion.contact",
+        "condition_film.film_condition",
         "denoiser.prediction",
     }
     assert max(report.values()) <= 1e-5
@@ -46,7 +47,7 @@ def test_manifest_follows_the_contract(cordvip_bundle):
     out, _ = cordvip_bundle
     manifest = json.loads((out / "manifest.json").read_text())
     assert set(manifest) == MANIFEST_KEYS
-    assert manifest["schema_version"] == 1
+    assert manifest["schema_version"] == 2
     assert manifest["method"] == "cordvip"
     assert manifest["model_id"].startswith("cordvip-custom-")
     observation = manifest["observation"]
@@ -76,6 +77,10 @@ def test_manifest_follows_the_contract(cordvip_bundle):
     }  # fmt: skip
     assert graphs["denoiser"]["inputs"][1] == {"name": "timestep", "shape": ["batch"],
                                                "dtype": "int64"}  # fmt: skip
+    film = {"name": "film_condition", "shape": ["batch", manifest["film_condition_dim"]],
+            "dtype": "float32"}  # fmt: skip
+    assert graphs["condition_film"]["outputs"] == [film]
+    assert graphs["denoiser"]["inputs"][2] == film
     for spec in graphs.values():
         graph_io = declared_io(onnx.load(str(out / spec["file"])))
         assert graph_io == {"inputs": spec["inputs"], "outputs": spec["outputs"]}
@@ -86,7 +91,7 @@ def test_state_baseline_has_no_frame_encoder(dataset_path, tmp_path, tiny_config
     workspace.run(progress=False)
     export_bundle(tmp_path / "run" / "checkpoint.pt", tmp_path / "bundle")
     manifest = json.loads((tmp_path / "bundle" / "manifest.json").read_text())
-    assert set(manifest["graphs"]) == {"window_fusion", "denoiser"}
+    assert set(manifest["graphs"]) == {"window_fusion", "condition_film", "denoiser"}
     assert not (tmp_path / "bundle" / "frame_encoder.onnx").exists()
     observation = manifest["observation"]
     assert (observation["hand_points"], observation["object_points"]) == (0, 0)

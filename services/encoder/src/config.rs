@@ -40,6 +40,11 @@ pub struct EncoderConfig {
     /// Threads inside one ONNX operator; 0 = one per core.
     #[arg(long, env = "CORDVIP_ENCODER_INTRA_OP_THREADS", default_value_t = 0)]
     pub intra_op_threads: usize,
+    /// Let idle ONNX Runtime threads spin for work instead of sleeping:
+    /// lower latency on a host where this is the only busy session, lost
+    /// cores where several sessions or services share few cores.
+    #[arg(long, env = "CORDVIP_ENCODER_INTRA_OP_SPINNING")]
+    pub intra_op_spinning: bool,
     /// Most frames one EncodeFrames call may carry.
     #[arg(long, env = "CORDVIP_ENCODER_MAX_FRAMES", default_value_t = DEFAULT_MAX_FRAMES)]
     pub max_frames: usize,
@@ -52,6 +57,7 @@ impl EncoderConfig {
             execution_provider: self.execution_provider,
             device_id: self.device_id,
             intra_op_threads: self.intra_op_threads,
+            intra_op_spinning: self.intra_op_spinning,
         }
     }
 }

@@ -39,6 +39,11 @@ pub struct PolicyConfig {
     /// Threads inside one ONNX operator; 0 = one per core.
     #[arg(long, env = "CORDVIP_POLICY_INTRA_OP_THREADS", default_value_t = 0)]
     pub intra_op_threads: usize,
+    /// Let idle ONNX Runtime threads spin for work instead of sleeping:
+    /// lower latency on a host where this is the only busy session, lost
+    /// cores where several sessions or services share few cores.
+    #[arg(long, env = "CORDVIP_POLICY_INTRA_OP_SPINNING")]
+    pub intra_op_spinning: bool,
     /// Most requests run as one batched DDIM loop; 1 turns batching off.
     #[arg(long, env = "CORDVIP_POLICY_MAX_BATCH", default_value_t = DEFAULT_MAX_BATCH,
           value_parser = at_least_one)]
@@ -60,6 +65,7 @@ impl PolicyConfig {
             execution_provider: self.execution_provider,
             device_id: self.device_id,
             intra_op_threads: self.intra_op_threads,
+            intra_op_spinning: self.intra_op_spinning,
         }
     }
 }

@@ -1,9 +1,9 @@
-//! The policy on decoded values: initial noise, the batched DDIM loop over
-//! denoiser.onnx, unnormalization. Synchronous; the batcher's worker thread
-//! owns the engine (and so the ONNX session).
+//! The policy on decoded values: initial noise, condition_film.onnx once,
+//! the batched DDIM loop over denoiser.onnx, unnormalization. Synchronous;
+//! the batcher's worker thread owns the engine (and so the ONNX sessions).
 
 use cordvip_bundle::manifest::{JOINTS, names};
-use cordvip_bundle::{Bundle, Graph, InputData, Manifest};
+use cordvip_bundle::{Bundle, Graph, GraphRole, InputData, Manifest};
 use cordvip_telemetry::{Metrics, StageTimer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -24,6 +24,7 @@ pub struct PredictInput {
 pub struct PolicyEngine {
     manifest: Manifest,
     ddim: Ddim,
+    condition_film: Graph,
     denoiser: Graph,
     metrics: Option<Metrics>,
 }
@@ -50,16 +51,24 @@ pub fn seeded_noise(seed: u64, len: usize) -> Vec<f32> {
 }
 
 impl PolicyEngine {
-    /// Takes the bundle's denoiser; the bundle must have been loaded with it.
+    /// The graphs the policy runs, for [`Bundle::load_graphs`].
+    pub const GRAPHS: [GraphRole; 2] = [GraphRole::ConditionFilm, GraphRole::Denoiser];
+
+    /// Takes the bundle's condition_film and denoiser; the bundle must have
+    /// been loaded with both ([`Self::GRAPHS`]).
     pub fn new(bundle: Bundle) -> Result<Self, PolicyError> {
-        let denoiser = bundle.denoiser.ok_or_else(|| {
-            PolicyError::Setup("the bundle was loaded without its denoiser".into())
-        })?;
+        let missing =
+            |graph: &str| PolicyError::Setup(format!("the bundle was loaded without its {graph}"));
+        let condition_film = bundle
+            .condition_film
+            .ok_or_else(|| missing("condition_film"))?;
+        let denoiser = bundle.denoiser.ok_or_else(|| missing("denoiser"))?;
         let ddim = Ddim::new(&bundle.manifest.scheduler)
             .map_err(|e| PolicyError::Setup(format!("scheduler: {e}")))?;
         Ok(Self {
             manifest: bundle.manifest,
             ddim,
+            condition_film,
             denoiser,
             metrics: None,
         })
@@ -89,9 +98,10 @@ impl PolicyEngine {
         self.manifest.action.horizon * JOINTS
     }
 
-    /// Runs the DDIM loop for every item at once, one denoiser call per
-    /// timestep, and returns each item's unnormalized `horizon x 22`
-    /// actions. Items are independent: the batch only shares the calls.
+    /// Runs condition_film and then the DDIM loop for every item at once,
+    /// one denoiser call per timestep, and returns each item's unnormalized
+    /// `horizon x 22` actions. Items are independent: the batch only shares
+    /// the calls.
     pub fn predict(&mut self, items: &[PredictInput]) -> Result<Vec<Vec<f32>>, PolicyError> {
         let batch = items.len();
         if batch == 0 {
@@ -117,6 +127,23 @@ impl PolicyEngine {
             .iter()
             .flat_map(|i| i.initial_noise.iter().copied())
             .collect();
+        let film_condition = {
+            let _span = tracing::info_span!("condition_film", batch).entered();
+            let _timer = self.time("condition_film");
+            let outputs = self.condition_film.run(
+                batch,
+                vec![(
+                    names::CONDITION,
+                    InputData::F32 {
+                        shape: vec![batch, condition_dim],
+                        values: condition,
+                    },
+                )],
+            )?;
+            outputs.into_iter().next().ok_or_else(|| {
+                PolicyError::Setup("condition_film returned no film_condition".into())
+            })?
+        };
         let steps = self.ddim.timesteps().len();
         let _span = tracing::info_span!("ddim_loop", batch, steps).entered();
         let _timer = self.time("ddim_loop");
@@ -141,10 +168,10 @@ impl PolicyEngine {
                         },
                     ),
                     (
-                        names::CONDITION,
+                        names::FILM_CONDITION,
                         InputData::F32 {
-                            shape: vec![batch, condition_dim],
-                            values: condition.clone(),
+                            shape: film_condition.shape.clone(),
+                            values: film_condition.values.clone(),
                         },
                     ),
                 ],

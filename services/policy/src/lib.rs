@@ -21,8 +21,8 @@ use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
 
+use cordvip_bundle::Bundle;
 use cordvip_bundle::manifest::JOINTS;
-use cordvip_bundle::{Bundle, GraphRole};
 use cordvip_proto::v1::policy_service_server::PolicyServiceServer;
 use tokio::net::TcpListener;
 
@@ -36,10 +36,10 @@ pub const SERVICE_NAME: &str = "cordvip.v1.PolicyService";
 /// The service's name in traces (`service.name`) and metrics (`service`).
 pub const TELEMETRY_NAME: &str = "cordvip-policy";
 
-/// Loads the bundle's denoiser and runs one warm-up prediction (the first
+/// Loads the bundle's policy graphs and runs one warm-up prediction (the first
 /// ONNX run allocates and plans; no caller should pay for it).
 pub fn load_engine(config: &PolicyConfig) -> Result<PolicyEngine, PolicyError> {
-    let bundle = Bundle::load_graphs(&config.bundle, &config.runtime(), &[GraphRole::Denoiser])?;
+    let bundle = Bundle::load_graphs(&config.bundle, &config.runtime(), &PolicyEngine::GRAPHS)?;
     let mut engine = PolicyEngine::new(bundle)?;
     let _span = tracing::info_span!("warm_up").entered();
     let warm_up = PredictInput {
@@ -66,6 +66,7 @@ pub async fn serve(
     let starting = cordvip_rpc::Starting::new(
         SERVICE_NAME,
         TELEMETRY_NAME,
+        &config.server,
         config.telemetry.metrics_listen,
     )
     .await?;

@@ -59,6 +59,7 @@ pub async fn serve(
     let starting = cordvip_rpc::Starting::new(
         SERVICE_NAME,
         TELEMETRY_NAME,
+        &config.server,
         config.telemetry.metrics_listen,
     )
     .await?;

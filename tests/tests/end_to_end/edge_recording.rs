@@ -14,7 +14,7 @@ use cordvip_e2e::PointCloudServer;
 use cordvip_e2e::scripted_gateway::{
     Reply, RunningAgent, ScriptedGateway, chunk_for, test_agent_flags,
 };
-use cordvip_edge::recording::{Dataset, EpisodeBuffer, RecordedFrame};
+use cordvip_edge::recording::{ACTION_LOOKAHEAD_FRAMES, Dataset, EpisodeBuffer, RecordedFrame};
 use cordvip_proto::JOINT_COUNT;
 use cordvip_proto::v1::point_cloud_service_client::PointCloudServiceClient;
 use nalgebra::Isometry3;
@@ -79,7 +79,6 @@ fn frame(episode: usize, k: usize) -> RecordedFrame {
     let q = 0.1 + 0.01 * episode as f64 + 0.001 * k as f64;
     RecordedFrame {
         joint_state_rad: [q; JOINT_COUNT],
-        commanded_rad: [q + 0.0005; JOINT_COUNT],
         object_poses: vec![(
             "cup".to_owned(),
             Isometry3::translation(-0.1 + 0.002 * k as f64, -0.55, 0.05),
@@ -109,8 +108,8 @@ async fn committed_episodes_survive_a_crash_mid_episode_and_read_in_python() {
         for k in 0..frames {
             buffer.push(frame(e, k));
         }
-        let mut episode = buffer.into_episode(&[0.5; JOINT_COUNT]).unwrap();
-        episode.fill_clouds(&mut client).await.unwrap();
+        let mut episode = buffer.into_episode().unwrap();
+        episode.fill_clouds(&mut client, &[]).await.unwrap();
         dataset.commit(&episode).unwrap();
     }
     // The third episode is recorded but the recorder dies before its
@@ -158,18 +157,25 @@ async fn committed_episodes_survive_a_crash_mid_episode_and_read_in_python() {
         .iter()
         .flat_map(|&(e, n)| (0..n).map(move |k| frame(e, k).joint_state_rad[0]))
         .collect();
+    assert_eq!(state.len(), expected.len());
     for (got, want) in state.iter().zip(&expected) {
         assert!((got - want).abs() < 1e-6, "joint_state {got} != {want}");
     }
+    // The authors' actions: the state two frames on within each episode,
+    // never reaching into the next one.
     let action = floats(&read["first_column"]["joint_action"]);
-    assert!(
-        (action[0] - frame(0, 1).commanded_rad[0]).abs() < 1e-6,
-        "action = next command"
-    );
-    assert!(
-        (action[11] - 0.5).abs() < 1e-6,
-        "the last action is the final command"
-    );
+    let expected: Vec<f64> = [(0usize, 12usize), (1, 7)]
+        .iter()
+        .flat_map(|&(e, n)| (0..n).map(move |k| (e, (k + ACTION_LOOKAHEAD_FRAMES).min(n - 1))))
+        .map(|(e, ahead)| frame(e, ahead).joint_state_rad[0])
+        .collect();
+    assert_eq!(action.len(), expected.len());
+    for (k, (got, want)) in action.iter().zip(&expected).enumerate() {
+        assert!(
+            (got - want).abs() < 1e-6,
+            "joint_action[{k}] {got} != {want}"
+        );
+    }
     let pose_x = floats(&read["first_column"]["object_pose"]);
     assert!((pose_x[3] - (-0.1 + 0.006)).abs() < 1e-6);
     assert!(read["min"]["contact_map"].as_f64().unwrap() >= 0.0);
@@ -243,6 +249,17 @@ async fn the_agent_records_its_run_as_one_episode() {
             .collect();
         let found = rows[next..].iter().position(|row| *row == sent.as_slice());
         next += found.expect("an observation missing from the recording") + 1;
+    }
+    // Each action is the measured state two frames on (the last two frames
+    // the final state), not what the agent commanded.
+    let (action_shape, action) = dataset.read_f32("joint_action").unwrap();
+    assert_eq!(action_shape, shape);
+    for (k, action_row) in action.chunks_exact(JOINT_COUNT).enumerate() {
+        let ahead = (k + ACTION_LOOKAHEAD_FRAMES).min(rows.len() - 1);
+        assert_eq!(
+            action_row, rows[ahead],
+            "joint_action[{k}] != joint_state[{ahead}]"
+        );
     }
     let (_, poses) = dataset.read_f32("object_pose").unwrap();
     assert!(

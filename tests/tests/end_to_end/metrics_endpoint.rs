@@ -6,45 +6,15 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::net::SocketAddr;
-use std::time::Duration;
 
 use cordvip_bundle::testing::{TinySpec, runtime_or_skip};
-use cordvip_e2e::{PointCloudServer, joints_all, model_flags, start_policy, tiny_bundle};
+use cordvip_e2e::{
+    PointCloudServer, free_port, http_get, joints_all, model_flags, start_policy, tiny_bundle,
+};
 use cordvip_proto::convert::encode_f32;
 use cordvip_proto::v1;
 use cordvip_proto::v1::point_cloud_service_client::PointCloudServiceClient;
 use cordvip_proto::v1::policy_service_client::PolicyServiceClient;
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
-
-/// A loopback port nobody listens on now (bound, then released).
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
-/// `GET path` as one HTTP/1.1 request on a fresh connection; the whole
-/// reply, headers and body.
-async fn http_get(addr: SocketAddr, path: &str) -> String {
-    let exchange = async {
-        let mut stream = tokio::net::TcpStream::connect(addr).await.unwrap();
-        stream
-            .write_all(
-                format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n")
-                    .as_bytes(),
-            )
-            .await
-            .unwrap();
-        let mut reply = String::new();
-        stream.read_to_string(&mut reply).await.unwrap();
-        reply
-    };
-    tokio::time::timeout(Duration::from_secs(10), exchange)
-        .await
-        .expect("metrics endpoint answered within 10 s")
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_show_the_calls_made_and_their_stages() {

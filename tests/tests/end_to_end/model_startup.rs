@@ -7,6 +7,7 @@
 use std::path::PathBuf;
 
 use clap::Parser;
+use cordvip_bundle::manifest::SCHEMA_VERSION;
 use cordvip_bundle::testing::{TinySpec, runtime_or_skip};
 use cordvip_e2e::{TEST_BUNDLE_ENV, model_flags, start_encoder, start_policy, tiny_bundle};
 use cordvip_proto::convert::{Tensor, encode_f32, encode_pose};
@@ -29,23 +30,28 @@ async fn a_bundle_from_a_newer_writer_is_refused_at_start() {
     let bundle = tiny_bundle(&TinySpec::default());
     let path = bundle.path().join("manifest.json");
     let text = std::fs::read_to_string(&path).unwrap();
-    std::fs::write(
-        &path,
-        text.replace("\"schema_version\": 1", "\"schema_version\": 2"),
-    )
-    .unwrap();
+    let current = format!("\"schema_version\": {SCHEMA_VERSION}");
+    let newer = format!("\"schema_version\": {}", SCHEMA_VERSION + 1);
+    assert!(text.contains(&current), "{text}");
+    std::fs::write(&path, text.replace(&current, &newer)).unwrap();
     let flags = model_flags(bundle.path(), &runtime, &[]);
     let config = PolicyFlags::try_parse_from(std::iter::once("policy".to_owned()).chain(flags))
         .unwrap()
         .config;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let error = cordvip_policy::serve(listener, config, std::future::pending())
+    // A bundle that loads would serve until the timeout: fail, do not hang.
+    let serving = cordvip_policy::serve(listener, config, std::future::pending());
+    let error = tokio::time::timeout(std::time::Duration::from_secs(60), serving)
         .await
+        .expect("the policy service started on a bundle it must refuse")
         .unwrap_err()
         .to_string();
     assert!(error.contains("policy service cannot start"), "{error}");
     assert!(
-        error.contains("schema_version 2 is not supported"),
+        error.contains(&format!(
+            "schema_version {} is not supported",
+            SCHEMA_VERSION + 1
+        )),
         "{error}"
     );
 }

@@ -1,6 +1,7 @@
 """`cordvip-sim`: the simulated cell's commands.
 
 cordvip-sim serve  [--listen 127.0.0.1:50060] [--real-time-factor 1.0]
+                   [--expert-gateway 127.0.0.1:50050 [--expert-pointcloud 127.0.0.1:50051]]
 cordvip-sim expert [--task pickplace|flipcup|all] [--seeds 40] [--first-seed 0]
 cordvip-sim render --task flipcup --seed 0 --out look   # look-rgb.png, look-depth.png
 cordvip-sim make-bundle --task pickplace --demos 40 --out DIR [--preset small] [--steps 1000]
@@ -23,7 +24,7 @@ import numpy as np
 
 import cordvip.sim  # noqa: F401 - chooses the OpenGL back end before mujoco is imported
 from cordvip.sim.cell import DEFAULT_IMAGE_SIZE, Cell
-from cordvip.sim.demos import DEFAULT_STATIC_OBJECT_POINTS, DemoError
+from cordvip.sim.demos import DEFAULT_STATIC_OBJECT_POINTS, RECORD_VIA, DemoError
 from cordvip.sim.evaluate import (
     DEFAULT_OUT,
     DEFAULT_TRIALS,
@@ -35,6 +36,7 @@ from cordvip.sim.evaluate import (
     run_evaluation,
 )
 from cordvip.sim.expert import ArmInverseKinematics, ScriptedExpert, observe, run_episode
+from cordvip.sim.expert_gateway import start_expert_gateway
 from cordvip.sim.server import DEFAULT_LISTEN, DEFAULT_REAL_TIME_FACTOR, start_server
 from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
 from cordvip.train.config import METHODS, PRESETS
@@ -79,6 +81,19 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"sim seconds per wall second (default {DEFAULT_REAL_TIME_FACTOR})",
     )
     serve.add_argument("--image-size", type=image_size, default=DEFAULT_IMAGE_SIZE, help=size_help)
+    serve.add_argument(
+        "--expert-gateway",
+        metavar="HOST:PORT",
+        help="also serve the scripted expert as a cordvip.v1.Gateway here, for `cordvip edge"
+        " --gateway` to record demonstrations through (the agent must observe at the cell's"
+        " control rate: --rate-hz 5 at real-time factor 1)",
+    )
+    serve.add_argument(
+        "--expert-pointcloud",
+        metavar="HOST:PORT",
+        help="point-cloud service the expert gateway forwards RegisterObject to, as the"
+        " gateway does: the one the agent's --pointcloud fills recordings with",
+    )
 
     expert = commands.add_parser("expert", help="run the scripted expert, print its success rate")
     expert.add_argument("--task", choices=[*TASKS, "all"], default="all")
@@ -126,6 +141,14 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
     bundle.add_argument("--demos", type=positive_int, required=True, help="successful episodes")
     bundle.add_argument("--out", type=Path, required=True, help="a new (or empty) folder")
     bundle.add_argument("--first-seed", type=int, default=0, help="first episode seed (default 0)")
+    bundle.add_argument(
+        "--record-via",
+        choices=RECORD_VIA,
+        default=RECORD_VIA[0],
+        help="in-process (default): the expert plays a cell in this process; edge: through the"
+        " edge agent's recording path (`cordvip edge --record` against the expert gateway),"
+        " whose episodes end at the cell's first success; no scene clouds",
+    )
     bundle.add_argument("--preset", choices=PRESETS, default="small")
     bundle.add_argument("--method", choices=METHODS, default="cordvip")
     bundle.add_argument(
@@ -230,16 +253,34 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def serve(args: argparse.Namespace) -> int:
+    if args.expert_pointcloud and not args.expert_gateway:
+        print("cordvip-sim serve: --expert-pointcloud needs --expert-gateway", file=sys.stderr)
+        return EXIT_USAGE
     try:
         running = start_server(args.listen, args.real_time_factor, args.image_size)
     except (OSError, RuntimeError) as err:
         print(f"cordvip-sim serve: --listen {args.listen}: {err}", file=sys.stderr)
         return EXIT_USAGE
+    expert = None
+    if args.expert_gateway:
+        try:
+            expert = start_expert_gateway(running.loop, args.expert_gateway, args.expert_pointcloud)
+        except (OSError, RuntimeError) as err:
+            running.stop()
+            print(
+                f"cordvip-sim serve: --expert-gateway {args.expert_gateway}: {err}",
+                file=sys.stderr,
+            )
+            return EXIT_USAGE
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     print(f"SimulatedCell listening on port {running.port}", flush=True)
+    if expert is not None:
+        print(f"scripted expert Gateway listening on port {expert.port}", flush=True)
     stop.wait()
+    if expert is not None:
+        expert.stop()
     running.stop()
     return 0
 
@@ -377,6 +418,7 @@ def make_bundle(args: argparse.Namespace, argv: list[str]) -> int:
         demos=args.demos,
         out=args.out,
         first_seed=args.first_seed,
+        record_via=args.record_via,
         preset=args.preset,
         method=args.method,
         pretrain_steps=args.pretrain_steps or args.steps,

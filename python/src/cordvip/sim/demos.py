@@ -49,6 +49,9 @@ REPOSITORY_ROOT = ASSETS_DIR.parent
 BUILD_COMMAND = "cargo build --release -p cordvip"
 POINTCLOUD_SERVICE_NAME = "cordvip.v1.PointCloudService"
 
+# How demonstrations are recorded: the expert against a cell in this process (this module), or
+# through the edge agent's recording path (cordvip.sim.edge_demos says what differs).
+RECORD_VIA = ("in-process", "edge")
 # The authors' static object in two-object tasks (their evaluation script): 200 points.
 DEFAULT_STATIC_OBJECT_POINTS = 200
 DEFAULT_CLOUD_POINTS = 1024
@@ -185,11 +188,13 @@ class PointCloudService:
     """`cordvip serve pointcloud` on a free loopback port, SERVING while the context is open.
 
     Leaving the context (normally or by an exception) sends SIGTERM and waits for the process;
-    one that does not stop within SERVICE_STOP_TIMEOUT_S is killed.
+    one that does not stop within SERVICE_STOP_TIMEOUT_S is killed. `flags` go to the service
+    after `--listen` (e.g. `--hand-points 512`: defaults for requests that name no size).
     """
 
-    def __init__(self, binary: Path) -> None:
+    def __init__(self, binary: Path, flags: Sequence[str] = ()) -> None:
         self.binary = binary
+        self.flags = list(flags)
         self.address = ""
         self.returncode: int | None = None
         self._process: subprocess.Popen | None = None
@@ -216,7 +221,7 @@ class PointCloudService:
         # Its log goes to a file, read back when it fails to start, so a full pipe can never
         # block it.
         self._output = tempfile.TemporaryFile()  # noqa: SIM115 - closed in stop()
-        command = [str(self.binary), "serve", "pointcloud", "--listen", self.address]
+        command = [str(self.binary), "serve", "pointcloud", "--listen", self.address, *self.flags]
         try:
             self._process = subprocess.Popen(
                 command,
@@ -531,6 +536,9 @@ class DatasetSummary:
     hand_sampling_mode: str
     pointcloud_service: dict[str, Any]
     wall_s: float
+    # How the demonstrations were recorded: "in-process" (record_demos) or "edge"
+    # (cordvip.sim.edge_demos).
+    recorded_via: str = "in-process"
 
     @property
     def frames(self) -> int:
@@ -550,6 +558,7 @@ class DatasetSummary:
             "scene_points": self.scene_points,
             "hand_sampling_mode": self.hand_sampling_mode,
             "pointcloud_service": self.pointcloud_service,
+            "recorded_via": self.recorded_via,
             "wall_s": round(self.wall_s, 1),
         }
 

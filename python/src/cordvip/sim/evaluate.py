@@ -240,23 +240,34 @@ def options_from_args(args: argparse.Namespace) -> EvalOptions:
 # ---- aggregation --------------------------------------------------------------------------
 
 
-def read_report(path: Path, task: str, seed: int) -> dict[str, Any]:
-    """The one episode of an edge report (`--episodes 1 --report PATH`), checked field by field."""
+def read_report_episodes(path: Path) -> list[dict[str, Any]]:
+    """The episodes of an edge report (`--episodes N --report PATH`), checked field by field."""
     try:
         report = json.loads(path.read_text())
     except (OSError, ValueError) as err:
         raise EvalError(f"edge report {path}: {err}") from err
     episodes = report.get("episodes") if isinstance(report, dict) else None
-    if not isinstance(episodes, list) or len(episodes) != 1:
+    if not isinstance(episodes, list):
+        raise EvalError(f"edge report {path}: expected a list of 'episodes'")
+    for index, episode in enumerate(episodes):
+        if not isinstance(episode, dict):
+            raise EvalError(f"edge report {path}: episodes[{index}] is not an object")
+        for field, kind in EPISODE_FIELDS.items():
+            value = episode.get(field)
+            # bool is an int in Python; a count that came out as true/false is a broken report.
+            if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+                raise EvalError(
+                    f"edge report {path}: episodes[{index}].{field} is missing or not {kind}"
+                )
+    return episodes
+
+
+def read_report(path: Path, task: str, seed: int) -> dict[str, Any]:
+    """The one episode of an edge report (`--episodes 1 --report PATH`), checked field by field."""
+    episodes = read_report_episodes(path)
+    if len(episodes) != 1:
         raise EvalError(f"edge report {path}: expected 'episodes' with one episode")
-    episode = episodes[0]
-    if not isinstance(episode, dict):
-        raise EvalError(f"edge report {path}: episodes[0] is not an object")
-    for field, kind in EPISODE_FIELDS.items():
-        value = episode.get(field)
-        # bool is an int in Python; a count that came out as true/false is a broken report.
-        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-            raise EvalError(f"edge report {path}: episodes[0].{field} is missing or not {kind}")
+    [episode] = episodes
     if episode["task"] != task or episode["seed"] != seed:
         raise EvalError(
             f"edge report {path}: episode of {episode['task']} seed {episode['seed']},"

@@ -79,6 +79,10 @@ CUP_GRASP_ABOVE_AXIS_M = 0.015
 CUP_GRASP_TOWARD_OPENING_M = 0.025
 CUP_RELEASE_HEIGHT_M = 0.005
 
+# Control steps that hold the last target after a script ends, so that what it let go of comes
+# to rest before the task's success test.
+SETTLE_STEPS = 3
+
 IK_ITERATIONS = 100
 IK_DAMPING = 1e-4
 IK_TOLERANCE_M = 1e-5
@@ -396,7 +400,10 @@ def pose_vector(pose: np.ndarray) -> np.ndarray:
 
 
 def run_episode(
-    task_name: str, seed: int, ik: ArmInverseKinematics | None = None, settle_steps: int = 3
+    task_name: str,
+    seed: int,
+    ik: ArmInverseKinematics | None = None,
+    settle_steps: int = SETTLE_STEPS,
 ) -> Episode:
     """Resets a fresh cell for `seed`, plays the expert to its end and evaluates.
 

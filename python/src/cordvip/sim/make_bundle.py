@@ -1,7 +1,9 @@
 """`cordvip-sim make-bundle`: from nothing to a trained model bundle in one command.
 
     DIR/data.zarr          expert demonstrations, clouds and contact maps by the point-cloud
-                           service (cordvip.sim.demos)
+                           service: recorded in-process (cordvip.sim.demos, the default) or
+                           through the edge agent (--record-via edge, cordvip.sim.edge_demos)
+    DIR/record-logs/       with --record-via edge: each agent run's log and report
     DIR/pretrain/          encoder pretraining (methods that have the stage)
     DIR/train/             diffusion policy training
     DIR/bundle/            manifest.json + ONNX graphs (docs/model-bundle.md)
@@ -31,6 +33,7 @@ import torch
 from cordvip import __version__
 from cordvip.sim.demos import (
     DEFAULT_STATIC_OBJECT_POINTS,
+    RECORD_VIA,
     REPOSITORY_ROOT,
     CloudSettings,
     DemoError,
@@ -39,6 +42,7 @@ from cordvip.sim.demos import (
     find_cordvip_binary,
     record_demos,
 )
+from cordvip.sim.edge_demos import record_dataset_via_edge
 from cordvip.sim.tasks import TASKS
 from cordvip.train.cli import MODEL_FLAGS, TRAIN_FLAGS, run_config_from_args
 from cordvip.train.config import preset_configs
@@ -50,6 +54,7 @@ DATA_DIR = "data.zarr"
 PRETRAIN_DIR = "pretrain"
 TRAIN_DIR = "train"
 BUNDLE_DIR = "bundle"
+EDGE_LOGS_DIR = "record-logs"
 LOSS_TAIL_STEPS = 10
 
 
@@ -61,6 +66,7 @@ class BundleOptions:
     demos: int
     out: Path
     first_seed: int = 0
+    record_via: str = "in-process"
     preset: str = "small"
     method: str = "cordvip"
     # Optimizer steps per stage; None keeps the preset's.
@@ -192,6 +198,10 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
     if options.task not in TASKS:
         raise DemoError(f"unknown task {options.task!r} (known: {', '.join(TASKS)})")
     settings.object_budgets(TASKS[options.task]())  # refuses a bad split before any work
+    if options.record_via not in RECORD_VIA:
+        raise DemoError(
+            f"--record-via {options.record_via!r} is not one of {', '.join(RECORD_VIA)}"
+        )
     binary = find_cordvip_binary(options.cordvip)
     if options.threads is not None:
         torch.set_num_threads(options.threads)
@@ -209,19 +219,40 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         (out / RECORD_FILE).write_text(json.dumps(record, indent=2) + "\n")
 
     started = time.perf_counter()
-    log(f"== record {options.demos} {options.task} demonstrations from seed {options.first_seed}")
-    stage_started = time.perf_counter()
-    demos = record_demos(options.task, options.demos, options.first_seed, log=log)
-    record["stages"]["record"] = {
-        "seeds": demos.seeds,
-        "skipped_seeds": demos.skipped_seeds,
-        "wall_s": round(time.perf_counter() - stage_started, 1),
-    }
-    save("recorded")
-
     data = out / DATA_DIR
-    log(f"== build {data} with the point-cloud service ({shown_path(binary)})")
-    summary = build_dataset(data, demos, binary, settings, log=log)
+    log(
+        f"== record {options.demos} {options.task} demonstrations from seed {options.first_seed}"
+        f" ({options.record_via})"
+    )
+    stage_started = time.perf_counter()
+
+    def recorded(seeds: list[int], skipped_seeds: list[int]) -> None:
+        record["stages"]["record"] = {
+            "via": options.record_via,
+            "seeds": seeds,
+            "skipped_seeds": skipped_seeds,
+            "wall_s": round(time.perf_counter() - stage_started, 1),
+        }
+        save("recorded")
+
+    if options.record_via == "edge":
+        # The agent writes the dataset, clouds included, as it records.
+        summary = record_dataset_via_edge(
+            data,
+            options.task,
+            options.demos,
+            options.first_seed,
+            binary,
+            out / EDGE_LOGS_DIR,
+            settings,
+            log=log,
+        )
+        recorded(summary.seeds, summary.skipped_seeds)
+    else:
+        demos = record_demos(options.task, options.demos, options.first_seed, log=log)
+        recorded(demos.seeds, demos.skipped_seeds)
+        log(f"== build {data} with the point-cloud service ({shown_path(binary)})")
+        summary = build_dataset(data, demos, binary, settings, log=log)
     record["stages"]["dataset"] = {**summary.to_dict(), "path": DATA_DIR}
     save("dataset built")
 

@@ -1,11 +1,13 @@
-"""Export a trained policy to the model bundle (docs/model-bundle.md, schema version 1).
+"""Export a trained policy to the model bundle (docs/model-bundle.md, schema version 2).
 
-Three graphs, all on normalized inputs, EMA weights:
+Four graphs, all on normalized inputs, EMA weights:
 
-    frame_encoder.onnx  one frame's clouds -> frame features   (absent for state_dp)
-    window_fusion.onnx  [batch, n_obs, F] features + [batch, n_obs, 22] joint states
-                        -> condition (+ contact for methods with a contact head)
-    denoiser.onnx       one U-Net call: sample, int64 timestep, condition -> prediction
+    frame_encoder.onnx   one frame's clouds -> frame features   (absent for state_dp)
+    window_fusion.onnx   [batch, n_obs, F] features + [batch, n_obs, 22] joint states
+                         -> condition (+ contact for methods with a contact head)
+    condition_film.onnx  condition -> film_condition, the U-Net's step-independent FiLM
+                         terms (once per window; see model/conditional_unet1d.py)
+    denoiser.onnx        one U-Net call: sample, int64 timestep, film_condition -> prediction
 
 Uses torch.onnx's TorchScript exporter (`dynamo=False`): it needs no extra packages and
 exports these plain graphs with a symbolic batch axis directly.
@@ -31,7 +33,7 @@ from cordvip.train.noise_scheduler import SCHEDULER_SETTINGS
 from cordvip.train.policy import DiffusionPolicy, normalizer_channels
 from cordvip.train.workspace import load_checkpoint_payload
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 BATCH_AXIS = "batch"
 DEFAULT_OPSET = 17
 PARITY_TOLERANCE = 1e-5
@@ -95,15 +97,24 @@ class WindowFusionGraph(nn.Module):
         return streams.condition(), self.contact_head(streams)
 
 
+class ConditionFilmGraph(nn.Module):
+    def __init__(self, policy: DiffusionPolicy) -> None:
+        super().__init__()
+        self.unet = policy.model
+
+    def forward(self, condition: torch.Tensor) -> torch.Tensor:
+        return self.unet.film_condition(condition)
+
+
 class DenoiserGraph(nn.Module):
     def __init__(self, policy: DiffusionPolicy) -> None:
         super().__init__()
         self.unet = policy.model
 
     def forward(
-        self, sample: torch.Tensor, timestep: torch.Tensor, condition: torch.Tensor
+        self, sample: torch.Tensor, timestep: torch.Tensor, film_condition: torch.Tensor
     ) -> torch.Tensor:
-        return self.unet(sample, timestep, condition)
+        return self.unet.denoise(sample, timestep, film_condition)
 
 
 def tensor_spec(name: str, shape: list[Any], dtype: str = "float32") -> dict[str, Any]:
@@ -135,13 +146,19 @@ def graph_specs(policy: DiffusionPolicy) -> dict[str, dict[str, Any]]:
         ],
         "outputs": fusion_outputs,
     }
+    film = tensor_spec("film_condition", [policy.model.film_condition_dim])
+    graphs["condition_film"] = {
+        "file": "condition_film.onnx",
+        "inputs": [tensor_spec("condition", [encoder.condition_dim])],
+        "outputs": [film],
+    }
     trajectory = [config.horizon, JOINT_DIM]
     graphs["denoiser"] = {
         "file": "denoiser.onnx",
         "inputs": [
             tensor_spec("sample", trajectory),
             {"name": "timestep", "shape": [BATCH_AXIS], "dtype": "int64"},
-            tensor_spec("condition", [encoder.condition_dim]),
+            film,
         ],
         "outputs": [tensor_spec("prediction", trajectory)],
     }
@@ -200,6 +217,7 @@ def build_manifest(policy: DiffusionPolicy, run: RunConfig) -> dict[str, Any]:
             "execute_from": config.n_obs_steps - 1,
         },
         "condition_dim": encoder.condition_dim,
+        "film_condition_dim": policy.model.film_condition_dim,
         "normalizer": normalizer,
         "scheduler": dict(SCHEDULER_SETTINGS),
         "graphs": graph_specs(policy),
@@ -224,6 +242,7 @@ def graph_modules(policy: DiffusionPolicy) -> dict[str, nn.Module]:
     return {
         "frame_encoder": FrameEncoderGraph(policy),
         "window_fusion": WindowFusionGraph(policy),
+        "condition_film": ConditionFilmGraph(policy),
         "denoiser": DenoiserGraph(policy),
     }
 
@@ -265,7 +284,10 @@ def read_manifest(bundle_dir: str | Path) -> dict[str, Any]:
         raise BundleError(f"{bundle_dir}: no {MANIFEST_FILE}")
     manifest = json.loads(path.read_text())
     if manifest.get("schema_version") != SCHEMA_VERSION:
-        raise BundleError(f"{path}: schema_version {manifest.get('schema_version')} is not 1")
+        raise BundleError(
+            f"{path}: schema_version {manifest.get('schema_version')} is not {SCHEMA_VERSION}"
+            " (export the checkpoint again with this version)"
+        )
     return manifest
 
 

@@ -82,6 +82,7 @@ def onnx_pipeline(
     condition = session("window_fusion").run(
         ["condition"], {"frame_features": features[None], "joint_states": joint_states[None]}
     )[0]
+    film_condition = session("condition_film").run(["film_condition"], {"condition": condition})[0]
     denoiser = session("denoiser")
     scheduler = make_ddim_scheduler()
     scheduler.set_timesteps(SCHEDULER_SETTINGS["num_inference_steps"])
@@ -92,7 +93,7 @@ def onnx_pipeline(
             {
                 "sample": trajectory.numpy(),
                 "timestep": np.asarray([int(t)], dtype=np.int64),
-                "condition": condition,
+                "film_condition": film_condition,
             },
         )[0]
         trajectory = scheduler.step(

@@ -2,6 +2,16 @@
 
 The global condition (diffusion-step embedding ++ observation condition) modulates every
 residual block through a per-channel scale and bias.
+
+Each block's FiLM is `Linear(Mish(step ++ condition))`. Mish acts per element and Linear
+splits by input columns, so that equals `W_step Mish(step) + (W_cond Mish(condition) + b)`.
+The second term does not depend on the diffusion step: `film_condition` computes it for
+every block once per observation window, and `denoise` takes it for each of the DDIM
+steps. The FiLM weights of the observation condition are half of the U-Net's bytes (18.4
+of 34.1 M parameters in the `small` preset, 250 of 495 M in `paper`), and at batch 1 a
+denoiser call is bound by reading its weights, so the serving side (the exported graphs)
+reads them once per inference instead of once per step. Training and the PyTorch peer
+run `forward`, the authors' form; a test holds the two forms equal.
 """
 
 from __future__ import annotations
@@ -11,6 +21,7 @@ import math
 from collections.abc import Sequence
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 
@@ -61,10 +72,26 @@ class ConditionalResidualBlock(nn.Module):
             else nn.Identity()
         )
 
-    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        h = self.first(x)
-        scale, bias = self.film(cond).unsqueeze(-1).split(self.out_channels, dim=1)
-        h = self.second(scale * h + bias)
+    @property
+    def film_dim(self) -> int:
+        return 2 * self.out_channels
+
+    def film_condition(self, condition: torch.Tensor, step_embed_dim: int) -> torch.Tensor:
+        """(B, global_cond) -> (B, 2 * out_channels): the step-independent part of the FiLM."""
+        linear = self.film[1]
+        return F.linear(F.mish(condition), linear.weight[:, step_embed_dim:], linear.bias)
+
+    def film_step(self, step_feature: torch.Tensor, step_embed_dim: int) -> torch.Tensor:
+        """(B, step_embed) -> (B, 2 * out_channels): the FiLM's diffusion-step part."""
+        # A constant slice (not one of step_feature's traced shape), so that the exporter
+        # folds it and the denoiser graph holds only these columns of the weight.
+        step_weight = self.film[1].weight[:, :step_embed_dim]
+        return F.linear(F.mish(step_feature), step_weight)
+
+    def forward(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """`film` is this block's (B, 2 * out_channels) scale ++ bias."""
+        scale, bias = film.unsqueeze(-1).split(self.out_channels, dim=1)
+        h = self.second(scale * self.first(x) + bias)
         return h + self.residual(x)
 
 
@@ -127,21 +154,59 @@ class ConditionalUnet1D(nn.Module):
         self.final = nn.Sequential(
             Conv1dBlock(start, start, kernel_size, groups), nn.Conv1d(start, action_dim, 1)
         )
+        self.step_embed_dim = step_embed_dim
+        self.film_condition_dim = sum(b.film_dim for b in self.residual_blocks())
+
+    def residual_blocks(self) -> list[ConditionalResidualBlock]:
+        """Every FiLM block in the order `denoise` visits them (and `film_condition` packs)."""
+        down = [b for first, second, _ in self.down_levels for b in (first, second)]
+        up = [b for first, second, _ in self.up_levels for b in (first, second)]
+        return [*down, *self.mid_blocks, *up]
+
+    def film_condition(self, global_cond: torch.Tensor) -> torch.Tensor:
+        """(B, global_cond) -> (B, film_condition_dim): every block's step-independent FiLM."""
+        return torch.cat(
+            [b.film_condition(global_cond, self.step_embed_dim) for b in self.residual_blocks()],
+            dim=-1,
+        )
 
     def forward(
         self, sample: torch.Tensor, timesteps: torch.Tensor, global_cond: torch.Tensor
     ) -> torch.Tensor:
+        """The authors' form: each block's FiLM from the concatenated condition, every call."""
+        step_feature = self.step_encoder(timesteps.expand(sample.shape[0]))
+        cond = torch.cat([step_feature, global_cond], dim=-1)
+        return self._unet(sample, [b.film(cond) for b in self.residual_blocks()])
+
+    def denoise(
+        self, sample: torch.Tensor, timesteps: torch.Tensor, film_condition: torch.Tensor
+    ) -> torch.Tensor:
+        """`forward` on `film_condition(global_cond)`, computed once per window."""
+        step_feature = self.step_encoder(timesteps.expand(sample.shape[0]))
+        blocks = self.residual_blocks()
+        parts = film_condition.split([b.film_dim for b in blocks], dim=-1)
+        films = [
+            b.film_step(step_feature, self.step_embed_dim) + part
+            for b, part in zip(blocks, parts, strict=True)
+        ]
+        return self._unet(sample, films)
+
+    def _unet(self, sample: torch.Tensor, films: list[torch.Tensor]) -> torch.Tensor:
+        """The U-Net proper, with one FiLM per residual block in `residual_blocks` order."""
         x = sample.transpose(1, 2)  # (B, channels, horizon)
-        timesteps = timesteps.expand(sample.shape[0])
-        cond = torch.cat([self.step_encoder(timesteps), global_cond], dim=-1)
+        block_films = iter(films)
+
+        def run(block: ConditionalResidualBlock, x: torch.Tensor) -> torch.Tensor:
+            return block(x, next(block_films))
+
         skips = []
         for first, second, downsample in self.down_levels:
-            x = second(first(x, cond), cond)
+            x = run(second, run(first, x))
             skips.append(x)
             x = downsample(x)
         for mid_block in self.mid_blocks:
-            x = mid_block(x, cond)
+            x = run(mid_block, x)
         for first, second, upsample in self.up_levels:
             x = torch.cat([x, skips.pop()], dim=1)
-            x = upsample(second(first(x, cond), cond))
+            x = upsample(run(second, run(first, x)))
         return self.final(x).transpose(1, 2)
