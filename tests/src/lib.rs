@@ -294,3 +294,30 @@ pub fn tiny_bundle(spec: &cordvip_bundle::testing::TinySpec) -> tempfile::TempDi
 /// Set to a bundle exported by `cordvip-train export` to run the
 /// end-to-end tests on a real exported model as well.
 pub const TEST_BUNDLE_ENV: &str = "CORDVIP_TEST_BUNDLE";
+
+/// The services a server lists over gRPC reflection.
+pub async fn reflected_services(channel: Channel) -> Vec<String> {
+    use tokio_stream::StreamExt;
+    use tonic_reflection::pb::v1::ServerReflectionRequest;
+    use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
+    use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
+    use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
+    let request = ServerReflectionRequest {
+        host: String::new(),
+        message_request: Some(MessageRequest::ListServices(String::new())),
+    };
+    let mut replies = ServerReflectionClient::new(channel)
+        .server_reflection_info(tokio_stream::iter([request]))
+        .await
+        .expect("reflection call")
+        .into_inner();
+    let reply = replies
+        .next()
+        .await
+        .expect("a reflection reply")
+        .expect("a good reflection reply");
+    let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else {
+        panic!("unexpected reflection reply {reply:?}");
+    };
+    list.service.into_iter().map(|s| s.name).collect()
+}

@@ -4,18 +4,13 @@
 // Test helpers fail the test by panicking, as assertions do.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use cordvip_e2e::{CUP_OBJ, PointCloudServer, joints_all};
+use cordvip_e2e::{CUP_OBJ, PointCloudServer, joints_all, reflected_services};
 use cordvip_proto::convert::{Tensor, encode_f32, encode_pose};
 use cordvip_proto::v1;
 use cordvip_proto::v1::point_cloud_service_client::PointCloudServiceClient;
 use nalgebra::{Isometry3, Vector3};
-use tokio_stream::StreamExt;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
-use tonic_reflection::pb::v1::ServerReflectionRequest;
-use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
-use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
-use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn health_reports_serving_and_reflection_lists_the_service() {
@@ -33,25 +28,15 @@ async fn health_reports_serving_and_reflection_lists_the_service() {
         assert_eq!(status, ServingStatus::Serving as i32, "service {service:?}");
     }
 
-    let request = ServerReflectionRequest {
-        host: String::new(),
-        message_request: Some(MessageRequest::ListServices(String::new())),
-    };
-    let mut replies = ServerReflectionClient::new(channel)
-        .server_reflection_info(tokio_stream::iter([request]))
-        .await
-        .unwrap()
-        .into_inner();
-    let reply = replies.next().await.unwrap().unwrap();
-    let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else {
-        panic!("unexpected reflection reply {reply:?}");
-    };
-    let names: Vec<_> = list.service.iter().map(|s| s.name.as_str()).collect();
+    let names = reflected_services(channel).await;
     assert!(
-        names.contains(&cordvip_pointcloud::SERVICE_NAME),
+        names.iter().any(|n| n == cordvip_pointcloud::SERVICE_NAME),
         "{names:?}"
     );
-    assert!(names.contains(&"grpc.health.v1.Health"), "{names:?}");
+    assert!(
+        names.iter().any(|n| n == "grpc.health.v1.Health"),
+        "{names:?}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -15,7 +15,7 @@ use std::time::Duration;
 use cordvip_bundle::testing::runtime_or_skip;
 use cordvip_e2e::scripted_gateway::{RunningAgent, test_agent_flags};
 use cordvip_e2e::stack::{CUP, Stack, StackTls, observation};
-use cordvip_e2e::{PointCloudServer, free_port, http_get, joints_all};
+use cordvip_e2e::{PointCloudServer, free_port, http_get, joints_all, reflected_services};
 use cordvip_proto::convert::{Tensor, encode_f32};
 use cordvip_proto::v1;
 use cordvip_proto::v1::point_cloud_service_client::PointCloudServiceClient;
@@ -25,15 +25,10 @@ use rcgen::{
     BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
     KeyUsagePurpose,
 };
-use tokio_stream::StreamExt;
 use tonic::transport::Endpoint;
 use tonic_health::pb::HealthCheckRequest;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
-use tonic_reflection::pb::v1::ServerReflectionRequest;
-use tonic_reflection::pb::v1::server_reflection_client::ServerReflectionClient;
-use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
-use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
 
 /// The only name on the servers' certificate: clients dialling 127.0.0.1
 /// must say which name to verify (`--*-tls-domain`).
@@ -266,22 +261,9 @@ async fn a_tls_service_answers_tls_clients_and_fails_plaintext_ones() {
     let cloud = Tensor::decode("points", reply.points.as_ref()).unwrap();
     assert_eq!(cloud.shape, [1, 64, 3]);
     assert_serving(client.endpoint(&target).unwrap()).await;
-    let request = ServerReflectionRequest {
-        host: String::new(),
-        message_request: Some(MessageRequest::ListServices(String::new())),
-    };
-    let mut replies = ServerReflectionClient::new(channel)
-        .server_reflection_info(tokio_stream::iter([request]))
-        .await
-        .unwrap()
-        .into_inner();
-    let reply = replies.next().await.unwrap().unwrap();
-    let Some(MessageResponse::ListServicesResponse(list)) = reply.message_response else {
-        panic!("unexpected reflection reply {reply:?}");
-    };
-    let names: Vec<_> = list.service.iter().map(|s| s.name.as_str()).collect();
+    let names = reflected_services(channel).await;
     assert!(
-        names.contains(&cordvip_pointcloud::SERVICE_NAME),
+        names.iter().any(|n| n == cordvip_pointcloud::SERVICE_NAME),
         "{names:?}"
     );
 
