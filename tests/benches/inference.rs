@@ -17,11 +17,12 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use cordvip_bundle::testing::runtime_or_skip;
+use cordvip_e2e::bench::{bench_bundle, repository_root};
 use cordvip_e2e::{model_flags, start_encoder, start_policy};
 use cordvip_proto::convert::encode_f32;
 use cordvip_proto::v1;
@@ -50,69 +51,6 @@ fn options() -> Options {
         }
     }
     options
-}
-
-fn repository_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("the tests crate sits in the repository")
-        .to_owned()
-}
-
-/// Trains one step on synthetic data and exports, unless already done.
-fn bundle_for(preset: &str, root: &Path) -> (PathBuf, PathBuf) {
-    let dir = root.join("target/bench").join(preset);
-    let bundle = dir.join("bundle");
-    let checkpoint = dir.join("pol/checkpoint.pt");
-    if bundle.join("manifest.json").is_file() && checkpoint.is_file() {
-        return (bundle, checkpoint);
-    }
-    std::fs::create_dir_all(&dir).unwrap();
-    let train = root.join(".venv/bin/cordvip-train");
-    let step = |args: &[&str]| {
-        eprintln!("bench setup: cordvip-train {}", args.join(" "));
-        let status = Command::new(&train)
-            .args(args)
-            .current_dir(&dir)
-            .status()
-            .expect("run cordvip-train (run `cargo xtask test` once to create .venv)");
-        assert!(status.success(), "cordvip-train {args:?} failed");
-    };
-    step(&[
-        "synthetic-data",
-        "--out",
-        "data.zarr",
-        "--episodes",
-        "2",
-        "--frames",
-        "16",
-    ]);
-    step(&[
-        "train",
-        "--data",
-        "data.zarr",
-        "--out",
-        "pol",
-        "--preset",
-        preset,
-        // Untrained weights time the same as pretrained ones; the method
-        // that needs no encoder checkpoint has the same graphs.
-        "--method",
-        "cordvip_no_pretrain",
-        "--steps",
-        "1",
-        "--batch-size",
-        "2",
-        "--no-progress",
-    ]);
-    step(&[
-        "export",
-        "--checkpoint",
-        "pol/checkpoint.pt",
-        "--out",
-        "bundle",
-    ]);
-    (bundle, checkpoint)
 }
 
 /// The PyTorch peer's figures (JSON from `cordvip-train bench`).
@@ -275,7 +213,7 @@ async fn main() {
     let Some(runtime) = runtime_or_skip() else {
         return;
     };
-    let (bundle, checkpoint) = bundle_for(&options.preset, &root);
+    let (bundle, checkpoint) = bench_bundle(&options.preset, &root);
     let (runs, duration) = if options.quick {
         (5, Duration::from_secs(3))
     } else if options.preset == "paper" {

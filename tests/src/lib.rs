@@ -4,6 +4,7 @@
 // Fixtures fail the test that uses them by panicking, like assertions do.
 #![allow(clippy::expect_used, clippy::unwrap_used, clippy::panic)]
 
+pub mod bench;
 pub mod scripted_gateway;
 pub mod stack;
 

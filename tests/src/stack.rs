@@ -1,6 +1,10 @@
 //! The whole served stack on loopback: point-cloud, encoder, N policy
-//! replicas and the gateway in front of them, over a tiny real bundle.
+//! replicas and the gateway in front of them, over a tiny real bundle (or,
+//! for benchmarks, an exported one).
 
+use std::path::Path;
+
+use cordvip_bundle::Manifest;
 use cordvip_bundle::testing::TinySpec;
 use cordvip_proto::convert::encode_pose;
 use cordvip_proto::v1;
@@ -41,13 +45,17 @@ pub async fn spawn_gateway_over(flags: &[String], transport: ClientTransport) ->
     .await
 }
 
-pub struct Stack {
-    pub spec: TinySpec,
+/// The servers of a stack and what describes the model they serve: the
+/// tiny bundle's spec (the tests' stack) or an exported bundle's manifest.
+pub struct Stack<Model = TinySpec> {
+    pub spec: Model,
     pub pointcloud: PointCloudServer,
     pub encoder: TestServer<cordvip_encoder::ServeError>,
     pub policies: Vec<TestServer<cordvip_policy::ServeError>>,
     pub gateway: GatewayServer,
-    _bundle: tempfile::TempDir,
+    /// The tiny bundle's folder, removed with the stack; `None` for a
+    /// bundle the caller owns.
+    _bundle: Option<tempfile::TempDir>,
 }
 
 /// The object every stack test registers.
@@ -89,8 +97,52 @@ impl Stack {
     ) -> Self {
         let spec = TinySpec::default();
         let bundle = tiny_bundle(&spec);
+        let servers =
+            Servers::start(runtime, bundle.path(), policy_replicas, gateway_flags, tls).await;
+        servers.into_stack(spec, Some(bundle))
+    }
+}
+
+impl Stack<Manifest> {
+    /// A plaintext stack over the exported bundle in `bundle` (which must
+    /// outlive the stack), its manifest read from there.
+    pub async fn start_on_bundle(
+        runtime: &cordvip_bundle::RuntimeConfig,
+        bundle: &Path,
+        policy_replicas: usize,
+        gateway_flags: &[&str],
+    ) -> Self {
+        let manifest = Manifest::read_dir(bundle).expect("read the bundle's manifest");
+        let servers = Servers::start(
+            runtime,
+            bundle,
+            policy_replicas,
+            gateway_flags,
+            &StackTls::default(),
+        )
+        .await;
+        servers.into_stack(manifest, None)
+    }
+}
+
+/// The stack's servers before they are paired with their model.
+struct Servers {
+    pointcloud: PointCloudServer,
+    encoder: TestServer<cordvip_encoder::ServeError>,
+    policies: Vec<TestServer<cordvip_policy::ServeError>>,
+    gateway: GatewayServer,
+}
+
+impl Servers {
+    async fn start(
+        runtime: &cordvip_bundle::RuntimeConfig,
+        bundle: &Path,
+        policy_replicas: usize,
+        gateway_flags: &[&str],
+        tls: &StackTls,
+    ) -> Self {
         let server_flags: Vec<&str> = tls.server_flags.iter().map(String::as_str).collect();
-        let model = || model_flags(bundle.path(), runtime, &server_flags);
+        let model = || model_flags(bundle, runtime, &server_flags);
         let pointcloud = PointCloudServer::start_over(&server_flags, tls.client.clone()).await;
         let encoder = start_encoder_over(&model(), tls.client.clone()).await;
         let mut policies = Vec::new();
@@ -112,15 +164,26 @@ impl Stack {
         flags.extend(tls.server_flags.iter().cloned());
         let gateway = start_gateway_over(&flags, tls.client.clone()).await;
         Self {
-            spec,
             pointcloud,
             encoder,
             policies,
             gateway,
-            _bundle: bundle,
         }
     }
 
+    fn into_stack<Model>(self, spec: Model, bundle: Option<tempfile::TempDir>) -> Stack<Model> {
+        Stack {
+            spec,
+            pointcloud: self.pointcloud,
+            encoder: self.encoder,
+            policies: self.policies,
+            gateway: self.gateway,
+            _bundle: bundle,
+        }
+    }
+}
+
+impl<Model> Stack<Model> {
     pub async fn client(&self) -> GatewayClient<Channel> {
         GatewayClient::new(self.gateway.channel().await)
     }
