@@ -148,7 +148,7 @@ pub struct EdgeConfig {
     /// (comma-separated or repeated; the authors' two-object tasks use 824
     /// + 200). Objects not named get the point-cloud service's default.
     #[arg(long, env = "CORDVIP_EDGE_RECORD_OBJECT_POINTS", value_delimiter = ',',
-          value_name = "ID=POINTS", value_parser = parse_object_points)]
+          value_name = "ID=POINTS", value_parser = cordvip_rpc::parse_object_points)]
     pub record_object_points: Vec<(String, u32)>,
     /// For `--drivers sim` with `--record`: commit only the episodes the
     /// cell judged successful (expert demonstrations: the authors train on
@@ -232,19 +232,6 @@ pub struct EdgeConfig {
     /// the grip (350 for the lite hand, 550 for the full one).
     #[arg(long, env = "CORDVIP_EDGE_LEAP_GOAL_CURRENT_MA", default_value_t = cordvip_dynamixel::leap::DEFAULT_GOAL_CURRENT_MA)]
     pub leap_goal_current_ma: u16,
-}
-
-fn parse_object_points(value: &str) -> Result<(String, u32), String> {
-    let (id, points) = value
-        .split_once('=')
-        .ok_or_else(|| format!("{value:?}: expected ID=POINTS"))?;
-    if id.is_empty() {
-        return Err(format!("{value:?}: the object id is empty"));
-    }
-    let points = points
-        .parse()
-        .map_err(|e| format!("{value:?}: POINTS: {e}"))?;
-    Ok((id.to_owned(), points))
 }
 
 /// A flag whose value the agent cannot run with.

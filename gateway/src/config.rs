@@ -106,16 +106,6 @@ pub struct GatewayConfig {
     /// (comma-separated; the authors' two-object tasks use 824 + 200).
     /// Objects not named share what is left of the model's object points.
     #[arg(long, env = "CORDVIP_GATEWAY_OBJECT_POINTS", value_delimiter = ',',
-          value_parser = parse_object_points)]
+          value_parser = cordvip_rpc::parse_object_points)]
     pub object_points: Vec<(String, u32)>,
-}
-
-fn parse_object_points(value: &str) -> Result<(String, u32), String> {
-    let (id, points) = value
-        .split_once('=')
-        .ok_or_else(|| format!("--object-points {value:?}: expected ID=POINTS"))?;
-    let points = points
-        .parse()
-        .map_err(|e| format!("--object-points {value:?}: POINTS: {e}"))?;
-    Ok((id.to_owned(), points))
 }

@@ -72,7 +72,6 @@ impl Gateway {
     /// Waits until every encoder and policy replica that answers ModelInfo
     /// names the same model, resolving the backends again between tries.
     pub async fn warm_up(&self, retry_every: Duration) {
-        let mut logged = String::new();
         loop {
             match self.fetch_model().await {
                 Ok(needs) => {
@@ -83,13 +82,13 @@ impl Gateway {
                     return;
                 }
                 Err(error) => {
+                    // Logged once per new reason; callers get the latest.
                     let message = error.to_string();
-                    if message != logged {
+                    if let Ok(mut because) = self.not_ready_because.write()
+                        && *because != message
+                    {
                         tracing::info!(%message, "waiting for the model services");
-                        if let Ok(mut because) = self.not_ready_because.write() {
-                            because.clone_from(&message);
-                        }
-                        logged = message;
+                        *because = message;
                     }
                 }
             }

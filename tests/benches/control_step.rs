@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 
 use cordvip_bundle::Manifest;
 use cordvip_bundle::testing::runtime_or_skip;
-use cordvip_e2e::bench::{bench_bundle, repository_root};
+use cordvip_e2e::bench::{bench_bundle, percentile, repository_root};
 use cordvip_e2e::stack::{CUP, Stack, observation};
 use cordvip_proto::v1;
 use cordvip_proto::v1::gateway_client::GatewayClient;
@@ -50,11 +50,6 @@ fn options() -> Options {
         }
     }
     options
-}
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let index = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[index]
 }
 
 fn sorted(mut values: Vec<f64>) -> Vec<f64> {

@@ -22,7 +22,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use cordvip_bundle::testing::runtime_or_skip;
-use cordvip_e2e::bench::{bench_bundle, repository_root};
+use cordvip_e2e::bench::{bench_bundle, percentile, repository_root};
 use cordvip_e2e::{model_flags, start_encoder, start_policy};
 use cordvip_proto::convert::encode_f32;
 use cordvip_proto::v1;
@@ -147,11 +147,6 @@ fn two_threads(mut flags: Vec<String>) -> Vec<String> {
         flags[i + 1] = "2".to_owned();
     }
     flags
-}
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let index = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[index]
 }
 
 /// Sequential latency, milliseconds, sorted.

@@ -90,6 +90,22 @@ pub fn error_chain(error: &dyn std::error::Error) -> String {
     text
 }
 
+/// An object's point budget, `ID=POINTS`, as a clap value parser: the
+/// gateway's `--object-points` and the edge recorder's
+/// `--record-object-points` (clap names the flag in its message).
+pub fn parse_object_points(value: &str) -> Result<(String, u32), String> {
+    let (id, points) = value
+        .split_once('=')
+        .ok_or_else(|| format!("{value:?}: expected ID=POINTS"))?;
+    if id.is_empty() {
+        return Err(format!("{value:?}: the object id is empty"));
+    }
+    let points = points
+        .parse()
+        .map_err(|e| format!("{value:?}: POINTS: {e}"))?;
+    Ok((id.to_owned(), points))
+}
+
 pub async fn bind(addr: SocketAddr) -> Result<TcpListener, RpcError> {
     TcpListener::bind(addr)
         .await

@@ -77,29 +77,19 @@ pub struct ServerTlsArgs {
 impl ServerTlsArgs {
     /// Reads and checks the files: `None` when TLS is off.
     pub fn load(&self) -> Result<Option<ServerTlsConfig>, TlsError> {
-        let (cert, key) = match (&self.tls_cert, &self.tls_key) {
-            (None, None) if self.tls_client_ca.is_some() => {
+        let identity = read_identity(
+            ("--tls-cert", self.tls_cert.as_deref()),
+            ("--tls-key", self.tls_key.as_deref()),
+        )?;
+        let Some(identity) = identity else {
+            if self.tls_client_ca.is_some() {
                 return Err(TlsError::Incomplete {
                     given: "--tls-client-ca",
                     missing: "--tls-cert and --tls-key",
                 });
             }
-            (None, None) => return Ok(None),
-            (Some(_), None) => {
-                return Err(TlsError::Incomplete {
-                    given: "--tls-cert",
-                    missing: "--tls-key",
-                });
-            }
-            (None, Some(_)) => {
-                return Err(TlsError::Incomplete {
-                    given: "--tls-key",
-                    missing: "--tls-cert",
-                });
-            }
-            (Some(cert), Some(key)) => (cert, key),
+            return Ok(None);
         };
-        let identity = read_identity(("--tls-cert", cert), ("--tls-key", key))?;
         let mut config = ServerTlsConfig::new()
             .identity(identity)
             .timeout(HANDSHAKE_TIMEOUT);
@@ -244,23 +234,8 @@ fn load_client(flags: ClientFlags, files: ClientFiles<'_>) -> Result<ClientTrans
     let mut config = ClientTlsConfig::new()
         .ca_certificate(read_ca(flags.ca, ca)?)
         .timeout(HANDSHAKE_TIMEOUT);
-    match (files.cert, files.key) {
-        (None, None) => {}
-        (Some(_), None) => {
-            return Err(TlsError::Incomplete {
-                given: flags.cert,
-                missing: flags.key,
-            });
-        }
-        (None, Some(_)) => {
-            return Err(TlsError::Incomplete {
-                given: flags.key,
-                missing: flags.cert,
-            });
-        }
-        (Some(cert), Some(key)) => {
-            config = config.identity(read_identity((flags.cert, cert), (flags.key, key))?);
-        }
+    if let Some(identity) = read_identity((flags.cert, files.cert), (flags.key, files.key))? {
+        config = config.identity(identity);
     }
     if let Some(domain) = files.domain {
         rustls::pki_types::ServerName::try_from(domain).map_err(|error| TlsError::Refused {
@@ -449,10 +424,28 @@ fn read_ca(flag: &'static str, path: &Path) -> Result<Certificate, TlsError> {
     Ok(Certificate::from_pem(pem))
 }
 
+/// A certificate chain and its key, from both flags or neither (`None`);
+/// one without the other is refused naming both.
 fn read_identity(
-    (cert_flag, cert): (&'static str, &Path),
-    (key_flag, key): (&'static str, &Path),
-) -> Result<Identity, TlsError> {
+    (cert_flag, cert): (&'static str, Option<&Path>),
+    (key_flag, key): (&'static str, Option<&Path>),
+) -> Result<Option<Identity>, TlsError> {
+    let (cert, key) = match (cert, key) {
+        (None, None) => return Ok(None),
+        (Some(cert), Some(key)) => (cert, key),
+        (Some(_), None) => {
+            return Err(TlsError::Incomplete {
+                given: cert_flag,
+                missing: key_flag,
+            });
+        }
+        (None, Some(_)) => {
+            return Err(TlsError::Incomplete {
+                given: key_flag,
+                missing: cert_flag,
+            });
+        }
+    };
     let (cert_pem, _) = read_certificates(cert_flag, cert)?;
     let key_pem = read(key_flag, key)?;
     PrivateKeyDer::from_pem_slice(&key_pem).map_err(|error| {
@@ -465,7 +458,7 @@ fn read_identity(
             },
         )
     })?;
-    Ok(Identity::from_pem(cert_pem, key_pem))
+    Ok(Some(Identity::from_pem(cert_pem, key_pem)))
 }
 
 #[cfg(test)]
