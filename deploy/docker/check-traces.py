@@ -25,7 +25,7 @@ import sys
 import time
 import urllib.parse
 import urllib.request
-from collections import defaultdict
+from collections import Counter, defaultdict
 from dataclasses import dataclass
 from typing import Any
 
@@ -204,10 +204,15 @@ def verdict(spans: list[Span]) -> tuple[bool, str]:
     if whole:
         root = whole[0]
         trace = traces[trace_id(root)]
+        # What the other traces lack, most often first: the steps whose
+        # spans had not all arrived, or were never sent.
+        lacking = Counter(gap for gaps, _ in checked for gap in gaps).most_common(3)
+        others = "; ".join(f"{count} lack {gap}" for gap, count in lacking)
         return True, (
             f"trace {trace_id(root)} ({EDGE_STEP} seq {attribute(root, 'seq')}): "
             f"{len(trace)} spans from {', '.join(parts_in(trace))}; "
             f"{len(whole)} of {len(roots)} step traces whole"
+            + (f" ({others})" if others else "")
         )
     gaps, root = min(checked, key=lambda c: len(c[0]))
     trace = traces[trace_id(root)]

@@ -72,6 +72,29 @@ pub struct RunReport {
     /// The answered steps, oldest first (the newest
     /// [`session::STEP_LOG_CAPACITY`]).
     pub steps: Vec<StepLatency>,
+    /// The capture period the run observed at: each observation's chunk
+    /// is due before the next observation.
+    pub capture_period: Duration,
+}
+
+impl RunReport {
+    /// Observations whose chunk did not come within one capture period:
+    /// answered late, or never answered (a step error or a lost reply).
+    /// Counts late answers among [`Self::steps`] only, so a run longer
+    /// than its step log undercounts them.
+    pub fn deadline_misses(&self) -> u64 {
+        let period_ms = self.capture_period.as_secs_f64() * 1e3;
+        let late = self
+            .steps
+            .iter()
+            .filter(|step| step.round_trip_ms > period_ms)
+            .count() as u64;
+        let unanswered = self
+            .session
+            .observations_sent
+            .saturating_sub(self.session.chunks_received);
+        late + unanswered
+    }
 }
 
 /// Where the run's episode went.
@@ -298,6 +321,7 @@ pub async fn run_session(
         servo: servo_report,
         recorded: None,
         steps: std::mem::take(&mut session.steps).into(),
+        capture_period: config.capture_period(),
     };
     Ok(FinishedRun { report, pending })
 }
@@ -348,4 +372,43 @@ async fn blocking<T: Send + 'static>(
 
 fn random_id(prefix: &str) -> String {
     format!("{prefix}-{:016x}", rand::random::<u64>())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn answered(seq: u64, round_trip_ms: f64) -> StepLatency {
+        StepLatency {
+            seq,
+            round_trip_ms,
+            stages_ms: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn late_and_unanswered_observations_both_miss_their_deadline() {
+        let report = RunReport {
+            session_id: "s".into(),
+            episode_id: "e".into(),
+            stop: StopReason::Shutdown,
+            last_sent_seq: 5,
+            session: SessionStats {
+                observations_sent: 5,
+                chunks_received: 4,
+                ..SessionStats::default()
+            },
+            servo: ServoReport::default(),
+            recorded: None,
+            // Exactly one period is on time; the 200.5 ms answer is not.
+            steps: vec![
+                answered(1, 20.0),
+                answered(2, 200.0),
+                answered(3, 200.5),
+                answered(5, 35.0),
+            ],
+            capture_period: Duration::from_millis(200),
+        };
+        assert_eq!(report.deadline_misses(), 2);
+    }
 }

@@ -21,6 +21,8 @@ pub const POINTCLOUD: &str = "pointcloud";
 pub const POSE_TRACKER: &str = "pose_tracker";
 pub const ENCODER: &str = "encoder";
 pub const POLICY: &str = "policy";
+/// A health check of an ejected replica: a live one answers at once.
+const HEALTH_CHECK_TIMEOUT: Duration = Duration::from_secs(1);
 
 pub struct Backends {
     pub pointcloud: ReplicaSet,
@@ -92,19 +94,66 @@ impl Backends {
             .max_encoding_message_size(self.max_message_bytes)
     }
 
-    /// Resolves every backend again; replicas that joined get the
-    /// registered objects before the next step can need them.
-    pub async fn refresh(&self) {
+    /// Resolves every backend again, health-checks the ejected replicas
+    /// ([`ReplicaSet::probe_ejected`]) and admits the replicas waiting to be:
+    /// a point-cloud or pose-tracker replica once it holds every registered
+    /// object; an encoder or policy replica once it answers ModelInfo with
+    /// `served_model` (before warm-up has agreed on one, the warm-up admits
+    /// them). A replica that is not ready, or serves another model, waits
+    /// and is tried again at the next refresh.
+    pub async fn refresh(&self, served_model: Option<&str>) {
         for set in self.sets() {
-            let refresh = set.refresh().await;
-            for replica in refresh.added {
+            set.refresh().await;
+            set.probe_ejected(self.call_timeout.min(HEALTH_CHECK_TIMEOUT))
+                .await;
+            for replica in set.waiting() {
                 let holds_objects =
                     std::ptr::eq(set, &self.pointcloud) || std::ptr::eq(set, &self.pose_tracker);
-                if holds_objects && let Err(error) = self.register_all_on(set, &replica).await {
-                    tracing::warn!(stage = set.stage, addr = %replica.addr, %error, "cannot register objects on a new replica");
+                if holds_objects {
+                    match self.register_all_on(set, &replica).await {
+                        Ok(()) => replica.admit(),
+                        Err(error) => {
+                            tracing::warn!(stage = set.stage, addr = %replica.addr, %error, "cannot register objects on a new replica; no steps go to it");
+                        }
+                    }
+                    continue;
+                }
+                let Some(served_model) = served_model else {
+                    continue;
+                };
+                match self.model_info(set, &replica).await {
+                    Ok(info) if info.model_id == served_model => {
+                        tracing::info!(stage = set.stage, addr = %replica.addr, model = %info.model_id, "replica admitted");
+                        replica.admit();
+                    }
+                    Ok(info) => {
+                        tracing::warn!(stage = set.stage, addr = %replica.addr, model = %info.model_id, served_model, "replica serves another model; no steps go to it");
+                    }
+                    Err(error) => {
+                        tracing::info!(stage = set.stage, addr = %replica.addr, %error, "replica found but not answering ModelInfo yet");
+                    }
                 }
             }
         }
+    }
+
+    /// ModelInfo of one encoder or policy replica.
+    pub async fn model_info(
+        &self,
+        set: &ReplicaSet,
+        replica: &Replica,
+    ) -> Result<v1::ModelInfo, GatewayError> {
+        let timeout = self.call_timeout;
+        let encoder = std::ptr::eq(set, &self.encoder);
+        set.call_on(replica, timeout, &mut |channel| async move {
+            let ask = request(v1::ModelInfoRequest {}, timeout);
+            if encoder {
+                self.encoder_client(channel).model_info(ask).await
+            } else {
+                self.policy_client(channel).model_info(ask).await
+            }
+        })
+        .await
     }
 
     /// Registers `model` on every replica of the point-cloud service and of

@@ -57,6 +57,16 @@ impl GatewayError {
         }
     }
 
+    /// Failures that say the replica itself is gone or stuck (not that it
+    /// is busy): it is left out for a while ([`crate::replicas`]).
+    pub fn ejects_replica(&self) -> bool {
+        match self {
+            Self::Backend { status, .. } => status.code() == Code::Unavailable,
+            Self::BackendTimeout { .. } => true,
+            _ => false,
+        }
+    }
+
     /// The status code a backend's reply maps to, if this came from one.
     pub fn backend_code(&self) -> Option<Code> {
         match self {

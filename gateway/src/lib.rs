@@ -77,7 +77,7 @@ pub async fn serve(
         backend_transport,
         metrics.clone(),
     ));
-    gateway.backends().refresh().await;
+    gateway.refresh_backends().await;
 
     let background = {
         let gateway = Arc::clone(&gateway);
@@ -87,7 +87,7 @@ pub async fn serve(
             tracing::info!("gateway serving");
             loop {
                 tokio::time::sleep(refresh_period).await;
-                gateway.backends().refresh().await;
+                gateway.refresh_backends().await;
             }
         })
     };

@@ -6,12 +6,22 @@
 //! so a retry could land on the failed replica again. The selection rule is
 //! the same (two random replicas, the one with fewer pending calls wins, as
 //! tower's `PendingRequests` load measures it).
+//!
+//! A replica whose call fails as a dead one's does (UNAVAILABLE, or no
+//! answer before the deadline) is ejected, as Envoy's outlier detection and
+//! linkerd's failure accrual do: no step goes to it until a health check
+//! ([`ReplicaSet::probe_ejected`], from the discovery refresh) finds it
+//! SERVING again, the checks spaced by a backoff that doubles with each
+//! failure in a row. Without it every step that picks a killed replica
+//! waits out the connect timeout before its retry, until name resolution
+//! drops the address. Neither tower nor tonic ejects endpoints, hence the
+//! few lines here.
 
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::{Arc, RwLock};
-use std::time::Duration;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, RwLock};
+use std::time::{Duration, Instant};
 
 use cordvip_rpc::ClientTransport;
 use rand::Rng;
@@ -19,12 +29,86 @@ use tonic::transport::Channel;
 
 use crate::error::GatewayError;
 
+/// How long an ejected replica waits for its first health check; each
+/// further failure in a row doubles it, up to [`MAX_EJECTION`].
+pub const FIRST_EJECTION: Duration = Duration::from_secs(1);
+pub const MAX_EJECTION: Duration = Duration::from_secs(30);
+
 /// One backend process.
 #[derive(Debug)]
 pub struct Replica {
     pub addr: SocketAddr,
     pub channel: Channel,
     in_flight: AtomicUsize,
+    ejection: Mutex<Ejection>,
+    /// Whether steps may go to it: set once the gateway has prepared it
+    /// (registered the objects, checked the model it serves).
+    admitted: AtomicBool,
+}
+
+/// Failures in a row (ejected while there are any), and when the next
+/// health check is due.
+#[derive(Debug, Default)]
+struct Ejection {
+    failures_in_a_row: u32,
+    next_check: Option<Instant>,
+}
+
+impl Replica {
+    fn new(addr: SocketAddr, channel: Channel) -> Self {
+        Self {
+            addr,
+            channel,
+            in_flight: AtomicUsize::new(0),
+            ejection: Mutex::new(Ejection::default()),
+            admitted: AtomicBool::new(false),
+        }
+    }
+
+    /// Lets steps go to the replica.
+    pub fn admit(&self) {
+        self.admitted.store(true, Ordering::Relaxed);
+    }
+
+    pub fn is_admitted(&self) -> bool {
+        self.admitted.load(Ordering::Relaxed)
+    }
+
+    fn is_ejected(&self) -> bool {
+        self.ejection
+            .lock()
+            .map(|e| e.failures_in_a_row > 0)
+            .unwrap_or(false)
+    }
+
+    fn check_due(&self, now: Instant) -> bool {
+        self.ejection
+            .lock()
+            .map(|e| e.failures_in_a_row > 0 && e.next_check.is_none_or(|due| due <= now))
+            .unwrap_or(false)
+    }
+
+    /// Ends the ejection: the replica answered.
+    fn answered(&self) {
+        if let Ok(mut ejection) = self.ejection.lock() {
+            *ejection = Ejection::default();
+        }
+    }
+
+    /// Ejects the replica (again), its next health check a backoff away
+    /// that doubles with each failure in a row; returns the backoff.
+    fn failed(&self, now: Instant) -> Duration {
+        let Ok(mut ejection) = self.ejection.lock() else {
+            return Duration::ZERO;
+        };
+        let doublings = ejection.failures_in_a_row.min(16);
+        ejection.failures_in_a_row = ejection.failures_in_a_row.saturating_add(1);
+        let backoff = FIRST_EJECTION
+            .saturating_mul(1 << doublings)
+            .min(MAX_EJECTION);
+        ejection.next_check = Some(now + backoff);
+        backoff
+    }
 }
 
 /// Counts a call as pending on its replica until dropped.
@@ -47,13 +131,6 @@ pub struct ReplicaSet {
     replicas: RwLock<BTreeMap<SocketAddr, Arc<Replica>>>,
 }
 
-/// How a refresh changed the set.
-#[derive(Debug, Default)]
-pub struct Refresh {
-    pub added: Vec<Arc<Replica>>,
-    pub removed: Vec<SocketAddr>,
-}
-
 impl ReplicaSet {
     pub fn new(stage: &'static str, targets: Vec<String>, transport: ClientTransport) -> Self {
         Self {
@@ -70,8 +147,9 @@ impl ReplicaSet {
 
     /// Resolves every target and replaces the set with what they resolve to
     /// now. A name that does not resolve (a backend not started yet) leaves
-    /// no replica and is logged; the next refresh tries again.
-    pub async fn refresh(&self) -> Refresh {
+    /// no replica and is logged; the next refresh tries again. Replicas
+    /// found now wait to be admitted ([`Self::waiting`]).
+    pub async fn refresh(&self) {
         // Each address with the name it came from: a TLS replica's
         // certificate carries the name, not the address.
         let mut resolved: Vec<(SocketAddr, &str)> = Vec::new();
@@ -83,14 +161,14 @@ impl ReplicaSet {
                 }
             }
         }
-        let mut refresh = Refresh::default();
+        let (mut added, mut removed) = (Vec::new(), Vec::new());
         let Ok(mut replicas) = self.replicas.write() else {
-            return refresh;
+            return;
         };
         replicas.retain(|addr, _| {
             let keep = resolved.iter().any(|(found, _)| found == addr);
             if !keep {
-                refresh.removed.push(*addr);
+                removed.push(*addr);
             }
             keep
         });
@@ -109,21 +187,47 @@ impl ReplicaSet {
                 .tcp_nodelay(true)
                 .connect_timeout(Duration::from_secs(2))
                 .connect_lazy();
-            let replica = Arc::new(Replica {
-                addr,
-                channel,
-                in_flight: AtomicUsize::new(0),
-            });
-            refresh.added.push(Arc::clone(&replica));
-            replicas.insert(addr, replica);
+            replicas.insert(addr, Arc::new(Replica::new(addr, channel)));
+            added.push(addr);
         }
-        for replica in &refresh.added {
-            tracing::info!(stage = self.stage, addr = %replica.addr, "replica joined");
+        for addr in added {
+            tracing::info!(stage = self.stage, %addr, "replica found");
         }
-        for addr in &refresh.removed {
+        for addr in removed {
             tracing::info!(stage = self.stage, %addr, "replica left");
         }
-        refresh
+    }
+
+    /// Health-checks every ejected replica whose check is due: SERVING ends
+    /// its ejection, anything else (no answer within `timeout` included)
+    /// ejects it for twice as long.
+    pub async fn probe_ejected(&self, timeout: Duration) {
+        let now = Instant::now();
+        for replica in self.all().into_iter().filter(|r| r.check_due(now)) {
+            let checked = tokio::time::timeout(
+                timeout,
+                cordvip_rpc::health_status(replica.channel.clone(), ""),
+            )
+            .await;
+            match checked {
+                Ok(Ok(cordvip_rpc::HealthStatus::Serving)) => {
+                    tracing::info!(stage = self.stage, addr = %replica.addr, "ejected replica SERVING again");
+                    replica.answered();
+                }
+                other => {
+                    let backoff = replica.failed(Instant::now());
+                    tracing::debug!(stage = self.stage, addr = %replica.addr, ?other, next_check_ms = backoff.as_millis() as u64, "ejected replica still down");
+                }
+            }
+        }
+    }
+
+    /// The replicas found but not admitted yet.
+    pub fn waiting(&self) -> Vec<Arc<Replica>> {
+        self.all()
+            .into_iter()
+            .filter(|r| !r.is_admitted())
+            .collect()
     }
 
     pub fn all(&self) -> Vec<Arc<Replica>> {
@@ -133,13 +237,23 @@ impl ReplicaSet {
             .unwrap_or_default()
     }
 
-    /// Power of two choices among the replicas not in `exclude`.
+    /// The admitted replicas.
+    fn admitted(&self) -> impl Iterator<Item = Arc<Replica>> {
+        self.all().into_iter().filter(|r| r.is_admitted())
+    }
+
+    /// Power of two choices among the admitted replicas not in `exclude`
+    /// and not ejected; when every one left is ejected, among those (a
+    /// backend whose replicas all failed once is tried rather than
+    /// refused).
     pub fn pick(&self, exclude: &[SocketAddr]) -> Option<Arc<Replica>> {
-        let candidates: Vec<Arc<Replica>> = self
-            .all()
-            .into_iter()
+        let (mut candidates, ejected): (Vec<Arc<Replica>>, Vec<Arc<Replica>>) = self
+            .admitted()
             .filter(|r| !exclude.contains(&r.addr))
-            .collect();
+            .partition(|r| !r.is_ejected());
+        if candidates.is_empty() {
+            candidates = ejected;
+        }
         match candidates.len() {
             0 => None,
             1 => candidates.into_iter().next(),
@@ -159,7 +273,7 @@ impl ReplicaSet {
     /// so a replica leaving moves only its own sessions.
     pub fn pinned(&self, key: &str) -> Option<Arc<Replica>> {
         use std::hash::{Hash, Hasher};
-        self.all().into_iter().max_by_key(|replica| {
+        self.admitted().max_by_key(|replica| {
             let mut hasher = std::collections::hash_map::DefaultHasher::new();
             (key, replica.addr).hash(&mut hasher);
             hasher.finish()
@@ -211,7 +325,7 @@ impl ReplicaSet {
     {
         replica.in_flight.fetch_add(1, Ordering::Relaxed);
         let _pending = InFlight(replica);
-        match tokio::time::timeout(timeout, call(replica.channel.clone())).await {
+        let result = match tokio::time::timeout(timeout, call(replica.channel.clone())).await {
             Ok(Ok(reply)) => Ok(reply.into_inner()),
             Ok(Err(status)) => Err(GatewayError::Backend {
                 stage: self.stage,
@@ -223,7 +337,22 @@ impl ReplicaSet {
                 replica: replica.addr,
                 timeout,
             }),
+        };
+        match &result {
+            Err(error) if error.ejects_replica() => {
+                let backoff = replica.failed(Instant::now());
+                tracing::warn!(
+                    stage = self.stage,
+                    addr = %replica.addr,
+                    %error,
+                    ejected_for_ms = backoff.as_millis() as u64,
+                    "replica ejected"
+                );
+            }
+            // Any answer, an error status included, shows the replica is up.
+            _ => replica.answered(),
         }
+        result
     }
 }
 
@@ -249,14 +378,9 @@ mod tests {
                 let addr = SocketAddr::from(([127, 0, 0, 1], port));
                 let channel =
                     tonic::transport::Endpoint::from_static("http://127.0.0.1:1").connect_lazy();
-                replicas.insert(
-                    addr,
-                    Arc::new(Replica {
-                        addr,
-                        channel,
-                        in_flight: AtomicUsize::new(0),
-                    }),
-                );
+                let replica = Replica::new(addr, channel);
+                replica.admit();
+                replicas.insert(addr, Arc::new(replica));
             }
         }
         set
@@ -273,6 +397,46 @@ mod tests {
         let idle = set.all()[1].addr;
         assert_eq!(set.pick(&[idle]).map(|r| r.addr), Some(busy.addr));
         assert!(set.pick(&[idle, busy.addr]).is_none());
+    }
+
+    #[tokio::test]
+    async fn an_ejected_replica_is_left_out_until_a_health_check_passes() {
+        let set = set_of(&[1, 2]);
+        let (failing, healthy) = (set.all()[0].clone(), set.all()[1].addr);
+        let now = Instant::now();
+        assert_eq!(failing.failed(now), FIRST_EJECTION);
+        for _ in 0..50 {
+            assert_eq!(set.pick(&[]).map(|r| r.addr), Some(healthy));
+        }
+        // Alone (the other excluded), an ejected replica is still tried.
+        assert_eq!(set.pick(&[healthy]).map(|r| r.addr), Some(failing.addr));
+        // Its backoff over, it is due for a check but still left out.
+        assert!(!failing.check_due(now) && failing.check_due(now + FIRST_EJECTION));
+        assert!(failing.is_ejected());
+        // Failures in a row double the backoff up to its cap; an answer
+        // ends the ejection.
+        assert_eq!(failing.failed(now), 2 * FIRST_EJECTION);
+        for _ in 0..10 {
+            failing.failed(now);
+        }
+        assert_eq!(failing.failed(now), MAX_EJECTION);
+        failing.answered();
+        assert!(!failing.is_ejected() && !failing.check_due(now + MAX_EJECTION));
+        assert_eq!(failing.failed(now), FIRST_EJECTION);
+    }
+
+    #[tokio::test]
+    async fn a_health_check_that_gets_no_answer_keeps_the_replica_ejected() {
+        // Nothing listens on the replica's channel (port 1).
+        let set = set_of(&[1]);
+        let replica = set.all()[0].clone();
+        replica.failed(Instant::now() - FIRST_EJECTION);
+        set.probe_ejected(Duration::from_millis(500)).await;
+        assert!(replica.is_ejected());
+        assert!(
+            !replica.check_due(Instant::now()),
+            "the next check waits 2 s"
+        );
     }
 
     #[tokio::test]
@@ -300,9 +464,17 @@ mod tests {
             vec!["127.0.0.1:7".into(), "localhost:8".into()],
             ClientTransport::plaintext(),
         );
-        let refresh = set.refresh().await;
-        assert!(refresh.added.len() >= 2);
-        let again = set.refresh().await;
-        assert!(again.added.is_empty() && again.removed.is_empty());
+        set.refresh().await;
+        let found: Vec<SocketAddr> = set.all().iter().map(|r| r.addr).collect();
+        assert!(found.len() >= 2, "{found:?}");
+        // Found, but no step goes to a replica before it is admitted.
+        assert_eq!(set.waiting().len(), found.len());
+        assert!(set.pick(&[]).is_none() && set.pinned("s").is_none());
+        set.all()[0].admit();
+        assert_eq!(set.pick(&[]).map(|r| r.addr), Some(found[0]));
+        set.refresh().await;
+        let again: Vec<SocketAddr> = set.all().iter().map(|r| r.addr).collect();
+        assert_eq!(again, found);
+        assert!(set.all()[0].is_admitted(), "a refresh keeps what it had");
     }
 }

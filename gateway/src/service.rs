@@ -11,7 +11,6 @@ use futures::Stream;
 use tokio::sync::{Semaphore, mpsc};
 use tokio_stream::StreamExt;
 use tokio_stream::wrappers::ReceiverStream;
-use tonic::transport::Channel;
 use tonic::{Request, Response, Status, Streaming};
 use tracing::Instrument;
 
@@ -19,7 +18,7 @@ use crate::auth::{ApiKeys, Client, RateLimiter};
 use crate::backends::{Backends, POSE_TRACKER};
 use crate::config::GatewayConfig;
 use crate::error::GatewayError;
-use crate::replicas::{ReplicaSet, request};
+use crate::replicas::{Replica, ReplicaSet, request};
 use crate::session::{Session, Sessions, padded_window};
 use crate::step::{ModelNeeds, Pipeline, Timings, noise_seed};
 
@@ -65,10 +64,6 @@ impl Gateway {
         !self.keys.is_empty()
     }
 
-    pub fn backends(&self) -> &Backends {
-        &self.backends
-    }
-
     /// Waits until every encoder and policy replica that answers ModelInfo
     /// names the same model, resolving the backends again between tries.
     pub async fn warm_up(&self, retry_every: Duration) {
@@ -93,54 +88,42 @@ impl Gateway {
                 }
             }
             tokio::time::sleep(retry_every.min(Duration::from_millis(500))).await;
-            self.backends.refresh().await;
+            self.backends.refresh(None).await;
         }
     }
 
+    /// The model every encoder and policy replica that answers serves;
+    /// those replicas are admitted, the others wait for a later refresh.
     async fn fetch_model(&self) -> Result<ModelNeeds, GatewayError> {
-        let timeout = self.backends.call_timeout;
-        let encoder = self
-            .agreed_model(&self.backends.encoder, |channel| async move {
-                self.backends
-                    .encoder_client(channel)
-                    .model_info(request(v1::ModelInfoRequest {}, timeout))
-                    .await
-            })
-            .await?;
-        let policy = self
-            .agreed_model(&self.backends.policy, |channel| async move {
-                self.backends
-                    .policy_client(channel)
-                    .model_info(request(v1::ModelInfoRequest {}, timeout))
-                    .await
-            })
-            .await?;
+        let (encoder, encoders) = self.agreed_model(&self.backends.encoder).await?;
+        let (policy, policies) = self.agreed_model(&self.backends.policy).await?;
         if encoder.model_id != policy.model_id {
             return Err(GatewayError::Precondition(format!(
                 "the encoder serves model {} but the policy serves {}",
                 encoder.model_id, policy.model_id
             )));
         }
-        ModelNeeds::new(encoder)
+        let needs = ModelNeeds::new(encoder)?;
+        for replica in encoders.iter().chain(&policies) {
+            replica.admit();
+        }
+        Ok(needs)
     }
 
-    /// The model of `set`: ModelInfo from each of its replicas, all of which
-    /// that answer must name the same model, since a session's steps go to
-    /// any of them. A replica that does not answer is passed over here.
-    async fn agreed_model<F, Fut>(
+    /// The model of `set` and the replicas that serve it: ModelInfo from
+    /// each replica, all of which that answer must name the same model,
+    /// since a session's steps go to any of them. A replica that does not
+    /// answer is passed over here, and checked when it does
+    /// ([`Backends::refresh`]).
+    async fn agreed_model(
         &self,
         set: &ReplicaSet,
-        mut ask: F,
-    ) -> Result<v1::ModelInfo, GatewayError>
-    where
-        F: FnMut(Channel) -> Fut,
-        Fut: std::future::Future<Output = Result<tonic::Response<v1::ModelInfo>, Status>>,
-    {
-        let timeout = self.backends.call_timeout;
+    ) -> Result<(v1::ModelInfo, Vec<Arc<Replica>>), GatewayError> {
         let mut agreed: Option<(std::net::SocketAddr, v1::ModelInfo)> = None;
+        let mut serving = Vec::new();
         let mut unanswered = None;
         for replica in set.all() {
-            let info = match set.call_on(&replica, timeout, &mut ask).await {
+            let info = match self.backends.model_info(set, &replica).await {
                 Ok(info) => info,
                 Err(error) => {
                     unanswered = Some(error);
@@ -157,12 +140,22 @@ impl Gateway {
                 }
                 Some(_) => {}
             }
+            serving.push(replica);
         }
         match (agreed, unanswered) {
-            (Some((_, info)), _) => Ok(info),
+            (Some((_, info)), _) => Ok((info, serving)),
             (None, Some(error)) => Err(error),
             (None, None) => Err(GatewayError::NoReplica(set.stage)),
         }
+    }
+
+    /// Resolves the backends again, admitting new replicas of the model
+    /// served (none before warm-up).
+    pub async fn refresh_backends(&self) {
+        let served = self.model().ok();
+        self.backends
+            .refresh(served.as_ref().map(|m| m.info.model_id.as_str()))
+            .await;
     }
 
     fn model(&self) -> Result<Arc<ModelNeeds>, GatewayError> {

@@ -120,6 +120,20 @@ impl<E: std::fmt::Debug + Send + 'static> TestServer<E> {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
             .await
             .expect("bind loopback");
+        Self::spawn_on(listener, transport, serve)
+    }
+
+    /// Serves on a listener the test bound earlier: its address can be
+    /// handed out before the service answers on it.
+    fn spawn_on<F, Fut>(
+        listener: tokio::net::TcpListener,
+        transport: ClientTransport,
+        serve: F,
+    ) -> Self
+    where
+        F: FnOnce(tokio::net::TcpListener, oneshot::Receiver<()>) -> Fut,
+        Fut: std::future::Future<Output = Result<(), E>> + Send + 'static,
+    {
         let addr = listener.local_addr().expect("local addr");
         let (stop, stopped) = oneshot::channel::<()>();
         let task = tokio::spawn(serve(listener, stopped));
@@ -263,6 +277,25 @@ pub async fn start_policy_over(
         })
     })
     .await;
+    server.wait_serving(cordvip_policy::SERVICE_NAME).await;
+    server
+}
+
+/// [`start_policy`] on `listener`, which the test bound earlier.
+pub async fn start_policy_on(
+    listener: tokio::net::TcpListener,
+    flags: &[String],
+) -> TestServer<cordvip_policy::ServeError> {
+    let config: cordvip_policy::PolicyConfig = parse_flags("policy", flags);
+    let mut server = TestServer::spawn_on(
+        listener,
+        ClientTransport::plaintext(),
+        |listener, stopped| {
+            cordvip_policy::serve(listener, config, async {
+                let _ = stopped.await;
+            })
+        },
+    );
     server.wait_serving(cordvip_policy::SERVICE_NAME).await;
     server
 }

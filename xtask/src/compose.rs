@@ -7,7 +7,9 @@
 //!   default (the shipped bundle), every service and each policy replica
 //!   asked over gRPC from inside the compose network, the gateway through
 //!   its published port, the edge agent's episode on the simulated cell
-//!   through the gateway to its verdict, one of its control steps found
+//!   through the gateway to its verdict while one policy replica is killed
+//!   in its middle (no step may be lost; the observations answered late
+//!   are counted and bounded), one of its control steps found
 //!   in the trace viewer as one trace from the edge agent through the
 //!   gateway to every backend (deploy/docker/check-traces.py), then
 //!   `down -v`, always;
@@ -53,10 +55,21 @@ const EXPECTED_CONTAINERS: &[(&str, usize)] = &[
 ];
 /// The compose service that runs episodes and exits.
 const EDGE_SERVICE: &str = "edge";
-/// The smoke test's 30-step episode is 6 s at 5 Hz after the agent
-/// connects; the rest is start-up on a loaded machine.
+/// The smoke test's episode is 12 s at 5 Hz after the agent connects;
+/// the rest is start-up on a loaded machine.
 const EDGE_LIMIT: Duration = Duration::from_secs(5 * 60);
+/// A short episode proves the loop (a whole one is 80 s), long enough
+/// that a policy replica dies in its middle.
+const EDGE_MAX_STEPS: u32 = 60;
 const POLICY_REPLICAS: usize = 2;
+/// How long into the episode one policy replica is killed: 15 of its
+/// 60 steps, once the first steps have warmed both replicas.
+const KILL_POLICY_AFTER: Duration = Duration::from_secs(3);
+/// Observations answered late or never, allowed in the episode a policy
+/// replica dies in: the steps in flight on it and those the gateway sends
+/// it before it notices, each answered by the other replica after a
+/// deadline.
+const MAX_DEADLINE_MISSES_AFTER_KILL: u64 = 10;
 /// deploy/docker/check-traces.py polls the trace viewer for up to 60 s
 /// (its DEADLINE_SECS) and gives its verdict itself; this only stops an
 /// `exec` that hangs.
@@ -219,8 +232,7 @@ impl Compose {
                 ("CORDVIP_POINTCLOUD_PORT", free_port()?.to_string()),
                 ("CORDVIP_TRACES_UI_PORT", free_port()?.to_string()),
                 ("CORDVIP_EDGE_EPISODES", "1".to_owned()),
-                // A short episode proves the loop; a whole one is 80 s.
-                ("CORDVIP_EDGE_MAX_STEPS", "30".to_owned()),
+                ("CORDVIP_EDGE_MAX_STEPS", EDGE_MAX_STEPS.to_string()),
             ],
             gateway_port,
         })
@@ -293,8 +305,11 @@ impl Stack<'_> {
         let pose = self.probe("pose-tracker:50052", "cordvip.v1.PoseTrackerService", false)?;
         eprint!("compose: {pose}");
 
+        let killed = self.kill_one_policy_replica_mid_episode()?;
+        eprintln!("compose: killed policy replica {killed} mid-episode");
         let verdict = self.wait_edge()?;
         eprintln!("compose: edge agent: {verdict}");
+        check_episode_survived(&verdict)?;
 
         // One of the episode's steps, as the trace viewer holds it: one
         // trace from the edge agent's step span through the gateway to the
@@ -330,6 +345,46 @@ impl Stack<'_> {
         run_captured(&mut self.compose.command(&args), SHORT_LIMIT)
     }
 
+    /// Waits until the edge agent's episode runs, then `KILL_POLICY_AFTER`
+    /// more, and kills (SIGKILL, no goodbye) the first policy replica.
+    /// Returns its container name.
+    fn kill_one_policy_replica_mid_episode(&self) -> Result<String, String> {
+        let deadline = Instant::now() + EDGE_LIMIT;
+        loop {
+            let logs = run_captured(
+                &mut self.compose.command(&["logs", "--no-color", EDGE_SERVICE]),
+                SHORT_LIMIT,
+            )?;
+            if logs.contains("edge agent running") {
+                break;
+            }
+            if logs.contains("episodes succeeded") {
+                return Err(format!(
+                    "the episode ended before a policy replica could be killed:\n{logs}"
+                ));
+            }
+            if Instant::now() > deadline {
+                return Err(format!("the edge agent never started its episode:\n{logs}"));
+            }
+            std::thread::sleep(Duration::from_millis(250));
+        }
+        std::thread::sleep(KILL_POLICY_AFTER);
+        let ids = run_captured(
+            &mut self.compose.command(&["ps", "-q", "policy"]),
+            SHORT_LIMIT,
+        )?;
+        let id = ids
+            .split_whitespace()
+            .next()
+            .ok_or("no policy replica is running")?;
+        let name = run_captured(
+            Command::new("docker").args(["inspect", "--format", "{{.Name}}", id]),
+            SHORT_LIMIT,
+        )?;
+        run_captured(Command::new("docker").args(["kill", id]), SHORT_LIMIT)?;
+        Ok(name.trim().trim_start_matches('/').to_owned())
+    }
+
     /// Waits for the edge agent to finish its episode; it must exit 0 after
     /// the cell judged it. Returns its verdict line.
     fn wait_edge(&self) -> Result<String, String> {
@@ -352,10 +407,14 @@ impl Stack<'_> {
                 code.trim()
             ));
         }
-        logs.lines()
-            .find(|line| line.contains("episodes succeeded"))
-            .map(|line| line.trim().to_owned())
-            .ok_or_else(|| format!("the edge agent printed no verdict:\n{logs}"))
+        let episode = logs.lines().find(|line| line.contains(" observations, "));
+        let summary = logs
+            .lines()
+            .find(|line| line.contains("episodes succeeded"));
+        match (episode, summary) {
+            (Some(episode), Some(_)) => Ok(episode.trim().to_owned()),
+            _ => Err(format!("the edge agent printed no verdict:\n{logs}")),
+        }
     }
 
     /// Polls the containers' health until all are healthy; fails at once on
@@ -438,6 +497,44 @@ impl Drop for Stack<'_> {
             eprintln!("compose: down failed, containers of project {PROJECT} may be left: {error}");
         }
     }
+}
+
+/// The episode a policy replica died in went on: every observation was
+/// answered (a step on the dead replica is retried on the other) and at
+/// most `MAX_DEADLINE_MISSES_AFTER_KILL` missed their deadline.
+fn check_episode_survived(verdict: &str) -> Result<(), String> {
+    let errors = count_before(verdict, " step errors")?;
+    let misses = count_before(verdict, " past their ")?;
+    let observations = count_before(verdict, " observations")?;
+    eprintln!(
+        "compose: {misses} of {observations} observations missed their deadline while a policy replica died"
+    );
+    if errors > 0 {
+        return Err(format!(
+            "{errors} steps failed after a policy replica died: {verdict}"
+        ));
+    }
+    if misses > MAX_DEADLINE_MISSES_AFTER_KILL {
+        return Err(format!(
+            "{misses} observations missed their deadline (at most {MAX_DEADLINE_MISSES_AFTER_KILL}): {verdict}"
+        ));
+    }
+    Ok(())
+}
+
+/// The number just before `label` in a verdict line (`…, 3 step errors`).
+fn count_before(line: &str, label: &str) -> Result<u64, String> {
+    let before = line
+        .find(label)
+        .map(|at| &line[..at])
+        .ok_or_else(|| format!("no {label:?} in the edge agent's verdict: {line}"))?;
+    before
+        .rsplit(|c: char| !c.is_ascii_digit())
+        .next()
+        .filter(|digits| !digits.is_empty())
+        .ok_or_else(|| format!("no count before {label:?} in: {line}"))?
+        .parse()
+        .map_err(|e| format!("count before {label:?} in {line}: {e}"))
 }
 
 /// The distinct addresses in `cordvip health --every-address` output
@@ -628,6 +725,24 @@ mod tests {
                       SERVING 172.18.0.6:50054 cordvip.v1.PolicyService\n";
         assert_eq!(serving_addresses(output).len(), 2);
         assert!(serving_addresses("error: policy:50054: NOT_SERVING\n").is_empty());
+    }
+
+    #[test]
+    fn a_verdict_line_gives_its_counts() {
+        let line = "episode e1 (task pickplace, seed 0): failure after 60 of 60 steps; \
+                    60 observations, 3 past their 200 ms deadline, 0 step errors, \
+                    12 late action steps, 0 watchdog holds";
+        assert_eq!(count_before(line, " observations"), Ok(60));
+        assert_eq!(count_before(line, " past their "), Ok(3));
+        assert_eq!(count_before(line, " step errors"), Ok(0));
+        assert!(check_episode_survived(line).is_ok());
+        let lost = line.replace("0 step errors", "1 step errors");
+        assert!(
+            check_episode_survived(&lost)
+                .unwrap_err()
+                .contains("1 steps failed")
+        );
+        assert!(count_before("no counts here", " step errors").is_err());
     }
 
     #[test]

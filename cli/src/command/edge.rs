@@ -82,11 +82,17 @@ pub mod report {
     use cordvip_proto::v1;
     use serde_json::{Map, Value, json};
 
-    /// `episode … (task …, seed …): success after 31 of 120 steps`.
+    /// `episode … (task …, seed …): success after 31 of 120 steps; 31
+    /// observations, 0 past their 200 ms deadline, 0 step errors, 0 late
+    /// action steps, 0 watchdog holds`: the verdict, then how the stack
+    /// kept up.
     pub fn verdict_line(outcome: &EpisodeOutcome) -> String {
+        let run = &outcome.run;
         format!(
-            "episode {} (task {}, seed {}): {} after {} of {} steps",
-            outcome.run.episode_id,
+            "episode {} (task {}, seed {}): {} after {} of {} steps; {} observations, \
+             {} past their {:.0} ms deadline, {} step errors, {} late action steps, \
+             {} watchdog holds",
+            run.episode_id,
             outcome.task,
             outcome.seed,
             if outcome.success() {
@@ -95,7 +101,13 @@ pub mod report {
                 "failure"
             },
             outcome.verdict.steps,
-            outcome.verdict.max_steps
+            outcome.verdict.max_steps,
+            run.session.observations_sent,
+            run.deadline_misses(),
+            run.capture_period.as_secs_f64() * 1e3,
+            run.session.step_errors,
+            run.servo.steps_late,
+            run.servo.watchdog_holds,
         )
     }
 
@@ -128,6 +140,7 @@ pub mod report {
             "chunks_received": run.session.chunks_received,
             "step_errors": run.session.step_errors,
             "steps_late": run.servo.steps_late,
+            "deadline_misses": run.deadline_misses(),
             "watchdog_holds": run.servo.watchdog_holds,
             "step_latency_ms": run.steps.iter().map(|s| s.round_trip_ms).collect::<Vec<_>>(),
             "stage_latency_ms": stage_latency_ms,

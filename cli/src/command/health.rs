@@ -8,10 +8,8 @@ use std::time::Duration;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use cordvip_rpc::GatewayTlsArgs;
+use cordvip_rpc::HealthStatus;
 use tonic::transport::Endpoint;
-use tonic_health::pb::HealthCheckRequest;
-use tonic_health::pb::health_check_response::ServingStatus;
-use tonic_health::pb::health_client::HealthClient;
 
 /// Default limit on resolving, connecting and the check together; well
 /// under Docker's and Kubernetes' own probe timeouts.
@@ -130,10 +128,7 @@ async fn check_one(
                 cordvip_rpc::error_chain(&e)
             )
         })?;
-        let reply = HealthClient::new(channel)
-            .check(HealthCheckRequest {
-                service: service.to_owned(),
-            })
+        cordvip_rpc::health_status(channel, service)
             .await
             .map_err(|status| match status.code() {
                 tonic::Code::NotFound => {
@@ -143,16 +138,14 @@ async fn check_one(
                     "{host_port}: health check failed: {code:?}: {}",
                     status.message()
                 ),
-            })?;
-        Ok::<_, anyhow::Error>(reply.into_inner().status)
+            })
     };
     let status = tokio::time::timeout(timeout, asked)
         .await
         .map_err(|_| anyhow!("{host_port}: no health reply within {timeout:?}"))??;
-    match ServingStatus::try_from(status) {
-        Ok(ServingStatus::Serving) => Ok(()),
-        Ok(other) => bail!("{host_port}: {}", other.as_str_name()),
-        Err(_) => bail!("{host_port}: unknown serving status {status}"),
+    match status {
+        HealthStatus::Serving => Ok(()),
+        other => bail!("{host_port}: {}", other.as_str_name()),
     }
 }
 

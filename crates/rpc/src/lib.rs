@@ -22,6 +22,8 @@ use tonic_health::server::HealthReporter;
 
 pub use tls::{BackendTlsArgs, ClientTransport, GatewayTlsArgs, ServerTlsArgs, TlsError};
 pub use tonic_health::ServingStatus;
+/// A health reply's status, as [`health_status`] reads it.
+pub use tonic_health::pb::health_check_response::ServingStatus as HealthStatus;
 
 /// Default largest message a server accepts or sends. A 640×480 RGB-D frame
 /// is about 1.5 MB; a window of four with colour fits easily.
@@ -141,6 +143,20 @@ pub async fn health_reporter_for(service_name: &str) -> (HealthReporter, HealthS
         .set_service_status("", ServingStatus::NotServing)
         .await;
     (reporter, server)
+}
+
+/// The status `service` ("" for the whole server) reports on `channel`;
+/// an unknown status number reads as UNKNOWN.
+pub async fn health_status(
+    channel: tonic::transport::Channel,
+    service: &str,
+) -> Result<HealthStatus, tonic::Status> {
+    let reply = tonic_health::pb::health_client::HealthClient::new(channel)
+        .check(tonic_health::pb::HealthCheckRequest {
+            service: service.to_owned(),
+        })
+        .await?;
+    Ok(HealthStatus::try_from(reply.into_inner().status).unwrap_or(HealthStatus::Unknown))
 }
 
 /// Marks `service_name` and the whole server SERVING.

@@ -205,6 +205,10 @@ def eval_args(*flags: str):
         ([f"--bundle=x={SHIPPED_BUNDLE}", "--task", "stack"], "argument --task"),
         ([f"--bundle=x={SHIPPED_BUNDLE}", "--object-points", "bowl"], "argument --object-points"),
         ([f"--bundle=x={SHIPPED_BUNDLE}", "--object-points", "bowl=-1"], "argument --object-"),
+        ([f"--bundle=x={SHIPPED_BUNDLE}", "--camera-eye", "1,2"], "argument --camera-eye"),
+        ([f"--bundle=x={SHIPPED_BUNDLE}", "--camera-eye", "0,0,nan"], "three finite numbers"),
+        ([f"--bundle=x={SHIPPED_BUNDLE}", "--camera-eye=-0.08,-0.6,0.05"], "looks at"),
+        ([f"--bundle=x={SHIPPED_BUNDLE}", "--camera-eye=-0.08,-0.6,2"], "straight up or down"),
     ],
 )
 def test_a_bad_flag_is_refused_naming_it(capsys, flags, named):
@@ -352,13 +356,15 @@ def test_eval_runs_every_trial_through_its_stack_and_stops_it(fake_cordvip, tmp_
     argv = ["eval", "--bundle", f"a={SHIPPED_BUNDLE}", "--bundle", f"b={SHIPPED_BUNDLE}",
             "--task", "pickplace", "--task", "flipcup", "--trials", "2", "--seed", "5",
             "--object-points", "bowl=200", "--binary", str(fake_cordvip),
-            "--out", str(out)]  # fmt: skip
+            "--camera-eye=-0.4,-1.2,0.7", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "[1/8] a pickplace seed 5: failure after 105/400 steps" in printed
     assert "[8/8] b flipcup seed 6: success after 106/300 steps" in printed
     document = json.loads((out / "results.json").read_text())
     assert document["seeds"] == [5, 6]
+    assert (document["camera_eye_m"], document["camera_moved"]) == ([-0.4, -1.2, 0.7], True)
+    assert "the camera moved to (-0.4, -1.2, 0.7) m" in (out / "results.md").read_text()
     assert [(r["method"], r["task"]) for r in document["results"]] == [
         ("a", "pickplace"), ("a", "flipcup"), ("b", "pickplace"), ("b", "flipcup")]  # fmt: skip
     for result in document["results"]:

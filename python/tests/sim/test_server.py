@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import cordvip.sim  # noqa: F401 - sets the OpenGL back end before mujoco loads
-from cordvip.sim.cell import look_at
+from cordvip.sim.cell import DEFAULT_CAMERA_IN_BASE, camera_looking_at_workspace, look_at
 from cordvip.sim.server import decode_pose, encode_pose, start_server
 from cordvip.sim.tasks import HOME_JOINTS
 from cordvip.train.config import JOINT_NAMES
@@ -128,6 +128,28 @@ def test_reset_takes_a_camera_pose(stub):
     np.testing.assert_allclose(
         decode_pose("camera_in_base", frame.camera_in_base), camera, atol=1e-9
     )
+
+
+def test_a_moved_default_camera_serves_every_reset_that_names_none():
+    moved = camera_looking_at_workspace((-0.4, -1.2, 0.7))
+    running = start_server("127.0.0.1:0", default_camera_in_base=moved)
+    try:
+        with grpc.insecure_channel(f"127.0.0.1:{running.port}") as channel:
+            stub = sim_pb2_grpc.SimulatedCellStub(channel)
+            description = stub.Describe(sim_pb2.DescribeCellRequest(), timeout=TIMEOUT_S)
+            for pose in (
+                description.default_camera_in_base,
+                reset(stub, seed=3).camera_in_base,
+                stub.Capture(sim_pb2.CaptureRequest(), timeout=TIMEOUT_S).frame.camera_in_base,
+            ):
+                np.testing.assert_allclose(decode_pose("pose", pose), moved, atol=1e-9)
+            # A Reset that names a pose still gets it.
+            named = reset(stub, camera_in_base=encode_pose(DEFAULT_CAMERA_IN_BASE))
+            np.testing.assert_allclose(
+                decode_pose("pose", named.camera_in_base), DEFAULT_CAMERA_IN_BASE, atol=1e-9
+            )
+    finally:
+        running.stop()
 
 
 def expect_invalid(call, *fragments):

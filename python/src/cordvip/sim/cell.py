@@ -146,7 +146,17 @@ def look_at(eye_m: Sequence[float], target_m: Sequence[float]) -> np.ndarray:
 
 
 # In front of the workspace and to its right, 0.6 m above the table, looking down at the objects.
-DEFAULT_CAMERA_IN_BASE = look_at((0.3, -1.15, 0.6), (-0.08, -0.6, 0.05))
+DEFAULT_CAMERA_EYE_M = (0.3, -1.15, 0.6)
+# The point every camera of the cell looks at: the middle of where the tasks place objects.
+CAMERA_TARGET_M = (-0.08, -0.6, 0.05)
+
+
+def camera_looking_at_workspace(eye_m: Sequence[float]) -> np.ndarray:
+    """`camera_in_base` of a camera at `eye_m` looking at the workspace (CAMERA_TARGET_M)."""
+    return look_at(eye_m, CAMERA_TARGET_M)
+
+
+DEFAULT_CAMERA_IN_BASE = camera_looking_at_workspace(DEFAULT_CAMERA_EYE_M)
 
 # MuJoCo's camera looks along its -z with y up; OpenCV's looks along +z with y down.
 _MUJOCO_FROM_OPENCV_CAMERA = np.diag([1.0, -1.0, -1.0])

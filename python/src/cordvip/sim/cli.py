@@ -23,7 +23,13 @@ import grpc
 import numpy as np
 
 import cordvip.sim  # noqa: F401 - chooses the OpenGL back end before mujoco is imported
-from cordvip.sim.cell import DEFAULT_IMAGE_SIZE, Cell
+from cordvip.sim.cell import (
+    CAMERA_TARGET_M,
+    DEFAULT_CAMERA_EYE_M,
+    DEFAULT_IMAGE_SIZE,
+    Cell,
+    camera_looking_at_workspace,
+)
 from cordvip.sim.demos import DEFAULT_STATIC_OBJECT_POINTS, RECORD_VIA, DemoError
 from cordvip.sim.evaluate import (
     DEFAULT_OUT,
@@ -63,6 +69,30 @@ def positive_float(text: str) -> float:
     return value
 
 
+def camera_eye(text: str) -> tuple[float, float, float]:
+    try:
+        eye = tuple(float(v) for v in text.split(","))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres, got {text!r}") from err
+    if len(eye) != 3 or not all(np.isfinite(eye)):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z, got {text!r}")
+    if np.linalg.norm(np.subtract(eye, CAMERA_TARGET_M)) < 0.05:
+        raise argparse.ArgumentTypeError(f"{text!r} is at the point the camera looks at")
+    try:
+        camera_looking_at_workspace(eye)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r}: {err}") from err
+    return eye  # type: ignore[return-value]
+
+
+CAMERA_EYE_HELP = (
+    "camera position X,Y,Z in the robot base frame, metres; it looks at the workspace"
+    f" ({','.join(f'{v:g}' for v in CAMERA_TARGET_M)}) from there"
+    f" (default {','.join(f'{v:g}' for v in DEFAULT_CAMERA_EYE_M)}; write --camera-eye=X,Y,Z"
+    " when X is negative)"
+)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cordvip-sim", description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -81,6 +111,13 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"sim seconds per wall second (default {DEFAULT_REAL_TIME_FACTOR})",
     )
     serve.add_argument("--image-size", type=image_size, default=DEFAULT_IMAGE_SIZE, help=size_help)
+    serve.add_argument(
+        "--camera-eye",
+        type=camera_eye,
+        default=DEFAULT_CAMERA_EYE_M,
+        metavar="X,Y,Z",
+        help=CAMERA_EYE_HELP,
+    )
     serve.add_argument(
         "--expert-gateway",
         metavar="HOST:PORT",
@@ -105,6 +142,13 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--seed", type=int, default=0)
     render.add_argument("--out", type=Path, default=Path("cell"), help="file prefix (default cell)")
     render.add_argument("--image-size", type=image_size, default=DEFAULT_IMAGE_SIZE, help=size_help)
+    render.add_argument(
+        "--camera-eye",
+        type=camera_eye,
+        default=DEFAULT_CAMERA_EYE_M,
+        metavar="X,Y,Z",
+        help=CAMERA_EYE_HELP,
+    )
 
     bench = commands.add_parser("bench", help="time physics steps and renders, print figures")
     bench.add_argument("--image-size", type=image_size, default=DEFAULT_IMAGE_SIZE, help=size_help)
@@ -250,6 +294,14 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         help="passed to every gateway (repeatable; default: the split each bundle's"
         " make-bundle.json records)",
     )
+    evaluation.add_argument(
+        "--camera-eye",
+        type=camera_eye,
+        default=DEFAULT_CAMERA_EYE_M,
+        metavar="X,Y,Z",
+        help=CAMERA_EYE_HELP + "; the viewpoint experiment moves it away from where the"
+        " demonstrations were recorded",
+    )
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -257,7 +309,12 @@ def serve(args: argparse.Namespace) -> int:
         print("cordvip-sim serve: --expert-pointcloud needs --expert-gateway", file=sys.stderr)
         return EXIT_USAGE
     try:
-        running = start_server(args.listen, args.real_time_factor, args.image_size)
+        running = start_server(
+            args.listen,
+            args.real_time_factor,
+            args.image_size,
+            camera_looking_at_workspace(args.camera_eye),
+        )
     except (OSError, RuntimeError) as err:
         print(f"cordvip-sim serve: --listen {args.listen}: {err}", file=sys.stderr)
         return EXIT_USAGE
@@ -314,7 +371,11 @@ def render(args: argparse.Namespace) -> int:
     from matplotlib import pyplot
 
     task = TASKS[args.task]()
-    cell = Cell(task.objects, image_size=args.image_size)
+    cell = Cell(
+        task.objects,
+        camera_in_base=camera_looking_at_workspace(args.camera_eye),
+        image_size=args.image_size,
+    )
     task.reset(cell, args.seed)
     depth, color = cell.render(with_color=True)
     cell.close()

@@ -36,6 +36,7 @@ from typing import IO, Any
 import numpy as np
 
 import cordvip.sim  # noqa: F401 - chooses the OpenGL back end before mujoco is imported
+from cordvip.sim.cell import DEFAULT_CAMERA_EYE_M, camera_looking_at_workspace
 from cordvip.sim.demos import BUILD_COMMAND, DemoError, find_cordvip_binary, free_loopback_port
 from cordvip.sim.server import DEFAULT_REAL_TIME_FACTOR, start_server
 from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
@@ -150,6 +151,9 @@ class EvalOptions:
     binary: Path
     # A shorter episode than the task's own budget (quick checks); None keeps the paper's.
     max_steps: int | None = None
+    # Where the cell's camera stands for every trial, in the base frame (the viewpoint
+    # experiment moves it away from where the demonstrations were recorded).
+    camera_eye_m: tuple[float, float, float] = DEFAULT_CAMERA_EYE_M
 
     @property
     def seeds(self) -> list[int]:
@@ -234,6 +238,7 @@ def options_from_args(args: argparse.Namespace) -> EvalOptions:
         out=args.out,
         binary=resolve_binary(args.binary),
         max_steps=args.max_steps,
+        camera_eye_m=args.camera_eye,
     )
 
 
@@ -345,14 +350,24 @@ def markdown_table(results: Sequence[Mapping[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def results_markdown(results: Sequence[Mapping[str, Any]], seeds: Sequence[int]) -> str:
+def results_markdown(
+    results: Sequence[Mapping[str, Any]],
+    seeds: Sequence[int],
+    camera_eye_m: Sequence[float] = DEFAULT_CAMERA_EYE_M,
+) -> str:
+    eye = ", ".join(f"{v:g}" for v in camera_eye_m)
+    camera = (
+        f"the demonstrations' camera at ({eye}) m"
+        if tuple(camera_eye_m) == DEFAULT_CAMERA_EYE_M
+        else f"the camera moved to ({eye}) m, away from the demonstrations' viewpoint"
+    )
     return (
         "# Closed-loop evaluation\n\n"
         + markdown_table(results)
-        + f"\nSeeds {seeds[0]}..{seeds[-1]} for every method and task. Success: successful"
-        " trials / trials (rate), 95 % Wilson intervals in results.json. Steps: mean control"
-        " steps of the successful trials. Step latency: the edge's round trip, observation"
-        " sent to chunk received.\n"
+        + f"\nSeeds {seeds[0]}..{seeds[-1]} for every method and task, {camera}. Success:"
+        " successful trials / trials (rate), 95 % Wilson intervals in results.json. Steps:"
+        " mean control steps of the successful trials. Step latency: the edge's round trip,"
+        " observation sent to chunk received.\n"
     )
 
 
@@ -424,6 +439,8 @@ def write_results(
         "first_seed": options.first_seed,
         "seeds": options.seeds,
         "binary": str(options.binary),
+        "camera_eye_m": list(options.camera_eye_m),
+        "camera_moved": options.camera_eye_m != DEFAULT_CAMERA_EYE_M,
         "methods": [
             {
                 "name": m.name,
@@ -438,7 +455,7 @@ def write_results(
     }
     written = [out / "results.json", out / "results.md"]
     written[0].write_text(json.dumps(document, indent=2) + "\n")
-    written[1].write_text(results_markdown(results, options.seeds))
+    written[1].write_text(results_markdown(results, options.seeds, options.camera_eye_m))
     return written
 
 
@@ -601,9 +618,13 @@ def served_stack(binary: Path, method: Method, log_dir: Path) -> Iterator[Stack]
 
 
 @contextmanager
-def simulated_cell() -> Iterator[str]:
+def simulated_cell(camera_eye_m: Sequence[float] = DEFAULT_CAMERA_EYE_M) -> Iterator[str]:
     """The SimulatedCell gRPC server in this process on a free loopback port; its address."""
-    running = start_server("127.0.0.1:0", DEFAULT_REAL_TIME_FACTOR)
+    running = start_server(
+        "127.0.0.1:0",
+        DEFAULT_REAL_TIME_FACTOR,
+        default_camera_in_base=camera_looking_at_workspace(camera_eye_m),
+    )
     try:
         yield f"127.0.0.1:{running.port}"
     finally:
@@ -725,7 +746,7 @@ def run_evaluation(options: EvalOptions, log: Callable[[str], None]) -> list[dic
     results: list[dict[str, Any]] = []
     progress = Progress(total, log)
     try:
-        with sigterm_as_interrupt(), simulated_cell() as sim_address:
+        with sigterm_as_interrupt(), simulated_cell(options.camera_eye_m) as sim_address:
             for method in options.methods:
                 results += evaluate_method(options, method, sim_address, progress)
     finally:

@@ -142,11 +142,15 @@ class SimulationLoop:
         self,
         real_time_factor: float = DEFAULT_REAL_TIME_FACTOR,
         image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE,
+        default_camera_in_base: np.ndarray = DEFAULT_CAMERA_IN_BASE,
     ) -> None:
         if not real_time_factor > 0:
             raise ValueError("real_time_factor must be positive")
         self.real_time_factor = real_time_factor
         self.image_size = image_size
+        # Where a Reset without camera_in_base puts the camera (the viewpoint experiment moves
+        # it for every episode of an evaluation without the agent knowing).
+        self.default_camera_in_base = default_camera_in_base
         self._jobs: queue.Queue[tuple[Callable[[], object], futures.Future]] = queue.Queue()
         self._cells: dict[str, Cell] = {}
         self._episode: _Episode | None = None
@@ -289,7 +293,7 @@ class SimulatedCellService(sim_pb2_grpc.SimulatedCellServicer):
             control_rate_hz=1.0 / CONTROL_PERIOD_S,
             real_time_factor=self._loop.real_time_factor,
             intrinsics=encode_intrinsics(self._intrinsics),
-            default_camera_in_base=encode_pose(DEFAULT_CAMERA_IN_BASE),
+            default_camera_in_base=encode_pose(self._loop.default_camera_in_base),
             joint_names=list(self._limits.names),
             lower_limit_rad=self._limits.lower_rad.tolist(),
             upper_limit_rad=self._limits.upper_rad.tolist(),
@@ -308,7 +312,7 @@ class SimulatedCellService(sim_pb2_grpc.SimulatedCellServicer):
             camera_in_base = (
                 decode_pose("camera_in_base", request.camera_in_base)
                 if request.HasField("camera_in_base")
-                else DEFAULT_CAMERA_IN_BASE
+                else self._loop.default_camera_in_base
             )
 
             def reset() -> sim_pb2.ResetCellReply:
@@ -454,9 +458,10 @@ def start_server(
     listen: str = DEFAULT_LISTEN,
     real_time_factor: float = DEFAULT_REAL_TIME_FACTOR,
     image_size: tuple[int, int] = DEFAULT_IMAGE_SIZE,
+    default_camera_in_base: np.ndarray = DEFAULT_CAMERA_IN_BASE,
 ) -> RunningServer:
     """Binds `listen` (port 0 picks a free one) and starts the physics and gRPC threads."""
-    loop = SimulationLoop(real_time_factor, image_size)
+    loop = SimulationLoop(real_time_factor, image_size, default_camera_in_base)
     server = grpc.server(futures.ThreadPoolExecutor(max_workers=8))
     sim_pb2_grpc.add_SimulatedCellServicer_to_server(SimulatedCellService(loop), server)
     port = server.add_insecure_port(listen)
