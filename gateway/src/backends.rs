@@ -40,8 +40,9 @@ pub struct Backends {
 impl Backends {
     /// Every backend is dialled over `transport` (`--backend-tls-*`).
     pub fn new(config: &GatewayConfig, transport: ClientTransport) -> Self {
+        let connect_timeout = Duration::from_millis(config.connect_timeout_ms);
         let set = |stage, targets: &Vec<String>| {
-            ReplicaSet::new(stage, targets.clone(), transport.clone())
+            ReplicaSet::new(stage, targets.clone(), transport.clone(), connect_timeout)
         };
         Self {
             pointcloud: set(POINTCLOUD, &config.pointcloud),

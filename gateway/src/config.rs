@@ -15,6 +15,10 @@ pub const DEFAULT_DISCOVERY_REFRESH_SECS: f64 = 5.0;
 /// One backend call; the DDIM loop of the paper-size model on two CPU cores
 /// takes about two seconds.
 pub const DEFAULT_CALL_TIMEOUT_MS: u64 = 5_000;
+/// A TCP connect to a replica: well above a data-centre or LAN round trip,
+/// yet what a step waits when it picks a replica that just died (its
+/// address no longer answers) before the retry on another.
+pub const DEFAULT_CONNECT_TIMEOUT_MS: u64 = 500;
 /// A whole control step; a client's own grpc-timeout shortens it.
 pub const DEFAULT_STEP_TIMEOUT_MS: u64 = 10_000;
 pub const DEFAULT_RETRIES: u32 = 2;
@@ -61,6 +65,9 @@ pub struct GatewayConfig {
     /// Deadline of each backend call, milliseconds.
     #[arg(long, env = "CORDVIP_GATEWAY_CALL_TIMEOUT_MS", default_value_t = DEFAULT_CALL_TIMEOUT_MS)]
     pub call_timeout_ms: u64,
+    /// Deadline of a TCP connect to a backend replica, milliseconds.
+    #[arg(long, env = "CORDVIP_GATEWAY_CONNECT_TIMEOUT_MS", default_value_t = DEFAULT_CONNECT_TIMEOUT_MS)]
+    pub connect_timeout_ms: u64,
     /// Deadline of a whole step, milliseconds.
     #[arg(long, env = "CORDVIP_GATEWAY_STEP_TIMEOUT_MS", default_value_t = DEFAULT_STEP_TIMEOUT_MS)]
     pub step_timeout_ms: u64,

@@ -39,6 +39,10 @@ pub enum GatewayError {
     NotReady(String),
     #[error("gateway at capacity: {0} steps in flight; retry later")]
     Overloaded(usize),
+    #[error(
+        "session queue full: {0} observations already wait behind the running step; this one is dropped"
+    )]
+    SessionQueueFull(usize),
     #[error("rate limit of {per_sec} steps/s exceeded for client {client:?}")]
     RateLimited { client: String, per_sec: f64 },
 }
@@ -97,9 +101,9 @@ impl GatewayError {
                 Code::DeadlineExceeded
             }
             GatewayError::BadReply { .. } => Code::Internal,
-            GatewayError::Overloaded(_) | GatewayError::RateLimited { .. } => {
-                Code::ResourceExhausted
-            }
+            GatewayError::Overloaded(_)
+            | GatewayError::SessionQueueFull(_)
+            | GatewayError::RateLimited { .. } => Code::ResourceExhausted,
         }
     }
 }

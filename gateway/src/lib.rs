@@ -58,6 +58,11 @@ pub async fn serve(
             config.discovery_refresh_secs
         )));
     }
+    if config.connect_timeout_ms == 0 {
+        return Err(ServeError::Config(
+            "--connect-timeout-ms must be > 0, got 0".into(),
+        ));
+    }
     let refresh_period = Duration::from_secs_f64(config.discovery_refresh_secs);
     let max_message_bytes = config.server.max_message_bytes;
     let server_tls = config

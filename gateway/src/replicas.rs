@@ -13,7 +13,8 @@
 //! ([`ReplicaSet::probe_ejected`], from the discovery refresh) finds it
 //! SERVING again, the checks spaced by a backoff that doubles with each
 //! failure in a row. Without it every step that picks a killed replica
-//! waits out the connect timeout before its retry, until name resolution
+//! waits out the connect timeout (`--connect-timeout-ms`) before its
+//! retry, until name resolution
 //! drops the address. Neither tower nor tonic ejects endpoints, hence the
 //! few lines here.
 
@@ -128,15 +129,22 @@ pub struct ReplicaSet {
     targets: Vec<String>,
     /// Plaintext or TLS, for every replica found now or by a later refresh.
     transport: ClientTransport,
+    connect_timeout: Duration,
     replicas: RwLock<BTreeMap<SocketAddr, Arc<Replica>>>,
 }
 
 impl ReplicaSet {
-    pub fn new(stage: &'static str, targets: Vec<String>, transport: ClientTransport) -> Self {
+    pub fn new(
+        stage: &'static str,
+        targets: Vec<String>,
+        transport: ClientTransport,
+        connect_timeout: Duration,
+    ) -> Self {
         Self {
             stage,
             targets,
             transport,
+            connect_timeout,
             replicas: RwLock::new(BTreeMap::new()),
         }
     }
@@ -185,7 +193,7 @@ impl ReplicaSet {
             };
             let channel = endpoint
                 .tcp_nodelay(true)
-                .connect_timeout(Duration::from_secs(2))
+                .connect_timeout(self.connect_timeout)
                 .connect_lazy();
             replicas.insert(addr, Arc::new(Replica::new(addr, channel)));
             added.push(addr);
@@ -371,7 +379,12 @@ mod tests {
     use super::*;
 
     fn set_of(ports: &[u16]) -> ReplicaSet {
-        let set = ReplicaSet::new("test", Vec::new(), ClientTransport::plaintext());
+        let set = ReplicaSet::new(
+            "test",
+            Vec::new(),
+            ClientTransport::plaintext(),
+            Duration::from_millis(500),
+        );
         {
             let mut replicas = set.replicas.write().unwrap_or_else(|e| e.into_inner());
             for &port in ports {
@@ -463,6 +476,7 @@ mod tests {
             "test",
             vec!["127.0.0.1:7".into(), "localhost:8".into()],
             ClientTransport::plaintext(),
+            Duration::from_millis(500),
         );
         set.refresh().await;
         let found: Vec<SocketAddr> = set.all().iter().map(|r| r.addr).collect();

@@ -630,7 +630,7 @@ fn serve_session(
                         steps.try_send((observation, gateway.metrics.queued()))
                     {
                         gateway.metrics.record_shed("session_queue");
-                        let error = GatewayError::Overloaded(gateway.config.session_queue);
+                        let error = GatewayError::SessionQueueFull(gateway.config.session_queue);
                         if out.send(to_edge(step_error(seq, error))).await.is_err() {
                             break;
                         }

@@ -66,10 +66,11 @@ const POLICY_REPLICAS: usize = 2;
 /// 60 steps, once the first steps have warmed both replicas.
 const KILL_POLICY_AFTER: Duration = Duration::from_secs(3);
 /// Observations answered late or never, allowed in the episode a policy
-/// replica dies in: the steps in flight on it and those the gateway sends
-/// it before it notices, each answered by the other replica after a
-/// deadline.
-const MAX_DEADLINE_MISSES_AFTER_KILL: u64 = 10;
+/// replica dies in (a quarter of it): the first steps through a cold stack
+/// (on this 2-core machine the first chunk takes about a second), the step
+/// in flight on the dying replica, retried on the other, and steps slowed
+/// by a loaded machine.
+const MAX_DEADLINE_MISSES_AFTER_KILL: u64 = EDGE_MAX_STEPS as u64 / 4;
 /// deploy/docker/check-traces.py polls the trace viewer for up to 60 s
 /// (its DEADLINE_SECS) and gives its verdict itself; this only stops an
 /// `exec` that hangs.
@@ -258,8 +259,13 @@ struct Stack<'a> {
 
 impl Stack<'_> {
     fn exercise(&self, root: &Path) -> Result<(), String> {
+        // The edge agent starts once the stack is probed, so that the
+        // policy replica dies in the middle of its episode.
+        let no_edge = format!("{EDGE_SERVICE}=0");
         run_streamed(
-            &mut self.compose.command(&["up", "-d", "--no-build"]),
+            &mut self
+                .compose
+                .command(&["up", "-d", "--no-build", "--scale", &no_edge]),
             UP_LIMIT,
         )?;
         let started = Instant::now();
@@ -305,6 +311,12 @@ impl Stack<'_> {
         let pose = self.probe("pose-tracker:50052", "cordvip.v1.PoseTrackerService", false)?;
         eprint!("compose: {pose}");
 
+        run_streamed(
+            &mut self
+                .compose
+                .command(&["up", "-d", "--no-build", "--no-deps", EDGE_SERVICE]),
+            UP_LIMIT,
+        )?;
         let killed = self.kill_one_policy_replica_mid_episode()?;
         eprintln!("compose: killed policy replica {killed} mid-episode");
         let verdict = self.wait_edge()?;
@@ -345,44 +357,54 @@ impl Stack<'_> {
         run_captured(&mut self.compose.command(&args), SHORT_LIMIT)
     }
 
-    /// Waits until the edge agent's episode runs, then `KILL_POLICY_AFTER`
-    /// more, and kills (SIGKILL, no goodbye) the first policy replica.
-    /// Returns its container name.
+    /// Waits until the gateway accepted the edge agent's session, then
+    /// `KILL_POLICY_AFTER` more, and kills (SIGKILL, no goodbye) the first
+    /// policy replica. Returns its container name.
     fn kill_one_policy_replica_mid_episode(&self) -> Result<String, String> {
         let deadline = Instant::now() + EDGE_LIMIT;
-        loop {
-            let logs = run_captured(
+        // Compose's logs: the agent logs to stderr, which `docker logs`
+        // keeps apart.
+        let logs = || {
+            run_captured(
                 &mut self.compose.command(&["logs", "--no-color", EDGE_SERVICE]),
                 SHORT_LIMIT,
-            )?;
-            if logs.contains("edge agent running") {
+            )
+        };
+        loop {
+            let logs = logs()?;
+            if logs.contains("session accepted") {
                 break;
             }
-            if logs.contains("episodes succeeded") {
-                return Err(format!(
-                    "the episode ended before a policy replica could be killed:\n{logs}"
-                ));
-            }
             if Instant::now() > deadline {
-                return Err(format!("the edge agent never started its episode:\n{logs}"));
+                return Err(format!(
+                    "the gateway never accepted the edge agent's session:\n{logs}"
+                ));
             }
             std::thread::sleep(Duration::from_millis(250));
         }
         std::thread::sleep(KILL_POLICY_AFTER);
-        let ids = run_captured(
-            &mut self.compose.command(&["ps", "-q", "policy"]),
-            SHORT_LIMIT,
-        )?;
-        let id = ids
-            .split_whitespace()
-            .next()
-            .ok_or("no policy replica is running")?;
+        let policy = self.container_of("policy")?;
         let name = run_captured(
-            Command::new("docker").args(["inspect", "--format", "{{.Name}}", id]),
+            Command::new("docker").args(["inspect", "--format", "{{.Name}}", &policy]),
             SHORT_LIMIT,
         )?;
-        run_captured(Command::new("docker").args(["kill", id]), SHORT_LIMIT)?;
+        run_captured(Command::new("docker").args(["kill", &policy]), SHORT_LIMIT)?;
+        if logs()?.contains("episode judged") {
+            return Err("the episode ended before a policy replica was killed".to_owned());
+        }
         Ok(name.trim().trim_start_matches('/').to_owned())
+    }
+
+    /// The id of a running container of `service` (the first one).
+    fn container_of(&self, service: &str) -> Result<String, String> {
+        let ids = run_captured(
+            &mut self.compose.command(&["ps", "-q", service]),
+            SHORT_LIMIT,
+        )?;
+        ids.split_whitespace()
+            .next()
+            .map(str::to_owned)
+            .ok_or_else(|| format!("no {service} container is running"))
     }
 
     /// Waits for the edge agent to finish its episode; it must exit 0 after
@@ -407,7 +429,11 @@ impl Stack<'_> {
                 code.trim()
             ));
         }
-        let episode = logs.lines().find(|line| line.contains(" observations, "));
+        // Compose prefixes each line with its container (`edge_1  | `).
+        let episode = logs
+            .lines()
+            .find(|line| line.contains(" observations, "))
+            .map(|line| line.split_once("| ").map_or(line, |(_, verdict)| verdict));
         let summary = logs
             .lines()
             .find(|line| line.contains("episodes succeeded"));
