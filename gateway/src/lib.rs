@@ -52,17 +52,7 @@ pub async fn serve(
     let keys = auth::ApiKeys::load(config.api_keys_file.as_deref(), &config.api_keys)?;
     let local = listener.local_addr().map_err(ServeError::Listener)?;
     check_exposure(local, keys.is_empty(), config.allow_unauthenticated)?;
-    if config.discovery_refresh_secs.is_nan() || config.discovery_refresh_secs <= 0.0 {
-        return Err(ServeError::Config(format!(
-            "--discovery-refresh-secs must be > 0, got {}",
-            config.discovery_refresh_secs
-        )));
-    }
-    if config.connect_timeout_ms == 0 {
-        return Err(ServeError::Config(
-            "--connect-timeout-ms must be > 0, got 0".into(),
-        ));
-    }
+    check_periods(&config)?;
     let refresh_period = Duration::from_secs_f64(config.discovery_refresh_secs);
     let max_message_bytes = config.server.max_message_bytes;
     let server_tls = config
@@ -144,9 +134,52 @@ pub enum ServeError {
     Rpc(#[from] cordvip_rpc::RpcError),
 }
 
+/// The periods that must be positive for the gateway to work at all.
+fn check_periods(config: &GatewayConfig) -> Result<(), ServeError> {
+    if config.discovery_refresh_secs.is_nan() || config.discovery_refresh_secs <= 0.0 {
+        return Err(ServeError::Config(format!(
+            "--discovery-refresh-secs must be > 0, got {}",
+            config.discovery_refresh_secs
+        )));
+    }
+    if config.connect_timeout_ms == 0 {
+        return Err(ServeError::Config(
+            "--connect-timeout-ms must be > 0, got 0".into(),
+        ));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn periods_that_are_not_positive_are_refused_naming_the_flag() {
+        #[derive(clap::Parser)]
+        struct Flags {
+            #[command(flatten)]
+            config: GatewayConfig,
+        }
+        let parse = |flags: &[&str]| {
+            <Flags as clap::Parser>::parse_from([&["gateway"], flags].concat()).config
+        };
+        assert!(check_periods(&parse(&[])).is_ok());
+        for (flags, named) in [
+            (
+                ["--discovery-refresh-secs", "0"],
+                "--discovery-refresh-secs",
+            ),
+            (
+                ["--discovery-refresh-secs", "NaN"],
+                "--discovery-refresh-secs",
+            ),
+            (["--connect-timeout-ms", "0"], "--connect-timeout-ms"),
+        ] {
+            let refused = check_periods(&parse(&flags)).unwrap_err().to_string();
+            assert!(refused.contains(named), "{refused}");
+        }
+    }
 
     #[test]
     fn unauthenticated_exposure_beyond_loopback_is_refused() {
