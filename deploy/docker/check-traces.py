@@ -204,14 +204,17 @@ def verdict(spans: list[Span]) -> tuple[bool, str]:
     if whole:
         root = whole[0]
         trace = traces[trace_id(root)]
-        # What the other traces lack, most often first: the steps whose
-        # spans had not all arrived, or were never sent.
+        # The check ends at the first whole trace, so the others are counted
+        # as they stand then: spans of later steps may still be on their way
+        # (each service's exporter sends a batch every 5 s), and those a
+        # killed replica had not sent yet never come. What they lack, most
+        # often first:
         lacking = Counter(gap for gaps, _ in checked for gap in gaps).most_common(3)
         others = "; ".join(f"{count} lack {gap}" for gap, count in lacking)
         return True, (
             f"trace {trace_id(root)} ({EDGE_STEP} seq {attribute(root, 'seq')}): "
             f"{len(trace)} spans from {', '.join(parts_in(trace))}; "
-            f"{len(whole)} of {len(roots)} step traces whole"
+            f"{len(whole)} of {len(roots)} step traces whole so far"
             + (f" ({others})" if others else "")
         )
     gaps, root = min(checked, key=lambda c: len(c[0]))
