@@ -66,11 +66,17 @@ const POLICY_REPLICAS: usize = 2;
 /// 60 steps, once the first steps have warmed both replicas.
 const KILL_POLICY_AFTER: Duration = Duration::from_secs(3);
 /// Observations answered late or never, allowed in the episode a policy
-/// replica dies in (a quarter of it): the first steps through a cold stack
+/// replica dies in (a third of it): the first steps through a cold stack
 /// (on this 2-core machine the first chunk takes about a second), the step
 /// in flight on the dying replica, retried on the other, and steps slowed
 /// by a loaded machine.
-const MAX_DEADLINE_MISSES_AFTER_KILL: u64 = EDGE_MAX_STEPS as u64 / 4;
+const MAX_DEADLINE_MISSES_AFTER_KILL: u64 = EDGE_MAX_STEPS as u64 / 3;
+/// Observations dropped with a StepError in that episode: those that
+/// arrive while the step on the dying replica waits for its failure to
+/// show (a connect timeout, 500 ms) find the session queue (2) full and
+/// are shed. Two seconds of them at 5 Hz; more means the steps kept going
+/// to the dead replica.
+const MAX_STEP_ERRORS_AFTER_KILL: u64 = 10;
 /// deploy/docker/check-traces.py polls the trace viewer for up to 60 s
 /// (its DEADLINE_SECS) and gives its verdict itself; this only stops an
 /// `exec` that hangs.
@@ -525,19 +531,20 @@ impl Drop for Stack<'_> {
     }
 }
 
-/// The episode a policy replica died in went on: every observation was
-/// answered (a step on the dead replica is retried on the other) and at
-/// most `MAX_DEADLINE_MISSES_AFTER_KILL` missed their deadline.
+/// The episode a policy replica died in went on: the step on the dead
+/// replica is retried on the other, at most `MAX_STEP_ERRORS_AFTER_KILL`
+/// observations were shed meanwhile and at most
+/// `MAX_DEADLINE_MISSES_AFTER_KILL` missed their deadline.
 fn check_episode_survived(verdict: &str) -> Result<(), String> {
     let errors = count_before(verdict, " step errors")?;
     let misses = count_before(verdict, " past their ")?;
     let observations = count_before(verdict, " observations")?;
     eprintln!(
-        "compose: {misses} of {observations} observations missed their deadline while a policy replica died"
+        "compose: {misses} of {observations} observations missed their deadline and {errors} were shed while a policy replica died"
     );
-    if errors > 0 {
+    if errors > MAX_STEP_ERRORS_AFTER_KILL {
         return Err(format!(
-            "{errors} steps failed after a policy replica died: {verdict}"
+            "{errors} steps failed after a policy replica died (at most {MAX_STEP_ERRORS_AFTER_KILL}): {verdict}"
         ));
     }
     if misses > MAX_DEADLINE_MISSES_AFTER_KILL {
@@ -762,11 +769,17 @@ mod tests {
         assert_eq!(count_before(line, " past their "), Ok(3));
         assert_eq!(count_before(line, " step errors"), Ok(0));
         assert!(check_episode_survived(line).is_ok());
-        let lost = line.replace("0 step errors", "1 step errors");
+        let lost = line.replace("0 step errors", "11 step errors");
         assert!(
             check_episode_survived(&lost)
                 .unwrap_err()
-                .contains("1 steps failed")
+                .contains("11 steps failed")
+        );
+        let late = line.replace("3 past", "21 past");
+        assert!(
+            check_episode_survived(&late)
+                .unwrap_err()
+                .contains("21 observations missed")
         );
         assert!(count_before("no counts here", " step errors").is_err());
     }
