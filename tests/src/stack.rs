@@ -255,6 +255,39 @@ pub fn cup_model() -> v1::ObjectModel {
 
 /// An observation of `session` at `seq`: every joint at `q`, the cup at
 /// `cup_x` metres along the base x axis.
+/// The policy replica that answered a step (its `policy` timing).
+pub fn policy_replica(reply: &v1::ActReply) -> String {
+    reply
+        .timings
+        .iter()
+        .find(|t| t.stage == "policy")
+        .map(|t| t.replica.clone())
+        .expect("a policy timing naming its replica")
+}
+
+/// One step `seq` of each of four sessions `s0`..`s3` at once, so that
+/// in-flight counts differ between picks; the policy replica of each reply.
+pub async fn policy_replicas_of_a_round(gateway: &GatewayClient<Channel>, seq: u64) -> Vec<String> {
+    let mut calls = tokio::task::JoinSet::new();
+    for s in 0..4 {
+        let mut gateway = gateway.clone();
+        calls.spawn(async move {
+            gateway
+                .act(v1::ActRequest {
+                    observations: vec![observation(&format!("s{s}"), seq, 0.1, -0.1)],
+                })
+                .await
+                .expect("a step")
+                .into_inner()
+        });
+    }
+    let mut replicas = Vec::new();
+    while let Some(reply) = calls.join_next().await {
+        replicas.push(policy_replica(&reply.expect("the step's task")));
+    }
+    replicas
+}
+
 pub fn observation(session: &str, seq: u64, q: f64, cup_x: f64) -> v1::Observation {
     let pose = Isometry3::translation(cup_x, -0.5, 0.2);
     v1::Observation {

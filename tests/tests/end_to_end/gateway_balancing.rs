@@ -6,17 +6,8 @@
 use std::collections::BTreeSet;
 
 use cordvip_bundle::testing::runtime_or_skip;
-use cordvip_e2e::stack::{Stack, observation};
+use cordvip_e2e::stack::{Stack, observation, policy_replica, policy_replicas_of_a_round};
 use cordvip_proto::v1;
-
-fn policy_replica(reply: &v1::ActReply) -> String {
-    reply
-        .timings
-        .iter()
-        .find(|t| t.stage == "policy")
-        .map(|t| t.replica.clone())
-        .unwrap()
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn steps_spread_over_replicas_and_survive_losing_one() {
@@ -33,25 +24,9 @@ async fn steps_spread_over_replicas_and_survive_losing_one() {
     let mut gateway = stack.client().await;
     stack.register_cup(&mut gateway).await;
 
-    // Concurrent sessions, so that in-flight counts differ between picks.
     let mut seen = BTreeSet::new();
     for round in 0..6u64 {
-        let mut calls = tokio::task::JoinSet::new();
-        for s in 0..4 {
-            let mut gateway = gateway.clone();
-            calls.spawn(async move {
-                gateway
-                    .act(v1::ActRequest {
-                        observations: vec![observation(&format!("s{s}"), round + 1, 0.1, -0.1)],
-                    })
-                    .await
-                    .unwrap()
-                    .into_inner()
-            });
-        }
-        while let Some(reply) = calls.join_next().await {
-            seen.insert(policy_replica(&reply.unwrap()));
-        }
+        seen.extend(policy_replicas_of_a_round(&gateway, round + 1).await);
     }
     let addrs: BTreeSet<String> = stack.policies.iter().map(|p| p.addr.to_string()).collect();
     assert_eq!(seen, addrs, "both replicas served steps");

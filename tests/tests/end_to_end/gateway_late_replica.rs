@@ -8,36 +8,8 @@ use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
 use cordvip_bundle::testing::{runtime_or_skip, write_manifest};
-use cordvip_e2e::stack::{Stack, observation};
+use cordvip_e2e::stack::{Stack, policy_replicas_of_a_round};
 use cordvip_e2e::{model_flags, start_policy_on, tiny_bundle};
-use cordvip_proto::v1;
-use cordvip_proto::v1::gateway_client::GatewayClient;
-use tonic::transport::Channel;
-
-/// One step of each of four sessions at once (so in-flight counts differ
-/// between picks); the policy replica of each reply.
-async fn policy_replicas_of_a_round(gateway: &GatewayClient<Channel>, seq: u64) -> Vec<String> {
-    let mut calls = tokio::task::JoinSet::new();
-    for s in 0..4 {
-        let mut gateway = gateway.clone();
-        calls.spawn(async move {
-            gateway
-                .act(v1::ActRequest {
-                    observations: vec![observation(&format!("s{s}"), seq, 0.1, -0.1)],
-                })
-                .await
-                .unwrap()
-                .into_inner()
-        });
-    }
-    let mut replicas = Vec::new();
-    while let Some(reply) = calls.join_next().await {
-        let reply = reply.unwrap();
-        let policy = reply.timings.iter().find(|t| t.stage == "policy").unwrap();
-        replicas.push(policy.replica.clone());
-    }
-    replicas
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_late_replica_joins_only_if_it_serves_the_gateways_model() {
