@@ -572,8 +572,9 @@ impl Session {
     }
 
     /// Ends the span of step `seq` with the gateway's error: no chunk
-    /// will answer it. Only this step: an observation shed by a full queue
-    /// is answered before the older ones still running.
+    /// will answer it. Only this step: an observation pushed out of the
+    /// gateway's full session queue is answered while an older one may
+    /// still be running.
     fn fail_step(&mut self, seq: u64, message: &str) {
         let Some(index) = self.in_flight.iter().position(|s| s.seq == seq) else {
             return;

@@ -96,44 +96,67 @@ impl Backends {
     }
 
     /// Resolves every backend again, health-checks the ejected replicas
-    /// ([`ReplicaSet::probe_ejected`]) and admits the replicas waiting to be:
-    /// a point-cloud or pose-tracker replica once it holds every registered
-    /// object; an encoder or policy replica once it answers ModelInfo with
-    /// `served_model` (before warm-up has agreed on one, the warm-up admits
-    /// them). A replica that is not ready, or serves another model, waits
-    /// and is tried again at the next refresh.
+    /// ([`ReplicaSet::probe_ejected`]) and prepares both those found SERVING
+    /// again and the replicas waiting to be admitted ([`Self::prepare`]). A
+    /// replica back from ejection that cannot be prepared (a restart that
+    /// serves another model) is withdrawn and waits like a new one; a
+    /// waiting one that is not ready is tried again at the next refresh.
     pub async fn refresh(&self, served_model: Option<&str>) {
         for set in self.sets() {
             set.refresh().await;
-            set.probe_ejected(self.call_timeout.min(HEALTH_CHECK_TIMEOUT))
-                .await;
             for replica in set.waiting() {
-                let holds_objects =
-                    std::ptr::eq(set, &self.pointcloud) || std::ptr::eq(set, &self.pose_tracker);
-                if holds_objects {
-                    match self.register_all_on(set, &replica).await {
-                        Ok(()) => replica.admit(),
-                        Err(error) => {
-                            tracing::warn!(stage = set.stage, addr = %replica.addr, %error, "cannot register objects on a new replica; no steps go to it");
-                        }
-                    }
-                    continue;
+                if self.prepare(set, &replica, served_model).await {
+                    replica.admit();
                 }
-                let Some(served_model) = served_model else {
-                    continue;
-                };
-                match self.model_info(set, &replica).await {
-                    Ok(info) if info.model_id == served_model => {
-                        tracing::info!(stage = set.stage, addr = %replica.addr, model = %info.model_id, "replica admitted");
-                        replica.admit();
-                    }
-                    Ok(info) => {
-                        tracing::warn!(stage = set.stage, addr = %replica.addr, model = %info.model_id, served_model, "replica serves another model; no steps go to it");
-                    }
-                    Err(error) => {
-                        tracing::info!(stage = set.stage, addr = %replica.addr, %error, "replica found but not answering ModelInfo yet");
-                    }
+            }
+            let timeout = self.call_timeout.min(HEALTH_CHECK_TIMEOUT);
+            for replica in set.probe_ejected(timeout).await {
+                if self.prepare(set, &replica, served_model).await {
+                    replica.answered();
+                } else {
+                    replica.withdraw();
                 }
+            }
+        }
+    }
+
+    /// Whether steps may go to `replica`: a point-cloud or pose-tracker
+    /// replica once it holds every registered object; an encoder or policy
+    /// replica once it answers ModelInfo with `served_model` (before
+    /// warm-up has agreed on one, the warm-up admits them). Says why not
+    /// in the log.
+    async fn prepare(
+        &self,
+        set: &ReplicaSet,
+        replica: &Replica,
+        served_model: Option<&str>,
+    ) -> bool {
+        let holds_objects =
+            std::ptr::eq(set, &self.pointcloud) || std::ptr::eq(set, &self.pose_tracker);
+        if holds_objects {
+            return match self.register_all_on(set, replica).await {
+                Ok(()) => true,
+                Err(error) => {
+                    tracing::warn!(stage = set.stage, addr = %replica.addr, %error, "cannot register objects on the replica; no steps go to it");
+                    false
+                }
+            };
+        }
+        let Some(served_model) = served_model else {
+            return false;
+        };
+        match self.model_info(set, replica).await {
+            Ok(info) if info.model_id == served_model => {
+                tracing::info!(stage = set.stage, addr = %replica.addr, model = %info.model_id, "replica admitted");
+                true
+            }
+            Ok(info) => {
+                tracing::warn!(stage = set.stage, addr = %replica.addr, model = %info.model_id, served_model, "replica serves another model; no steps go to it");
+                false
+            }
+            Err(error) => {
+                tracing::info!(stage = set.stage, addr = %replica.addr, %error, "replica not answering ModelInfo yet");
+                false
             }
         }
     }

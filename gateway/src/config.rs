@@ -83,8 +83,9 @@ pub struct GatewayConfig {
     /// Time between the action steps of a chunk (the control period), ms.
     #[arg(long, env = "CORDVIP_GATEWAY_STEP_PERIOD_MS", default_value_t = DEFAULT_STEP_PERIOD_MS)]
     pub step_period_ms: u64,
-    /// Observations a session stream queues behind a running step; more
-    /// are answered with a StepError and not used.
+    /// Observations a session stream queues behind a running step; when
+    /// another comes, the oldest waiting one is answered with a StepError
+    /// (superseded) and not used, so the newest is served next.
     #[arg(long, env = "CORDVIP_GATEWAY_SESSION_QUEUE", default_value_t = DEFAULT_SESSION_QUEUE)]
     pub session_queue: usize,
     /// File of API keys, one per line: `KEY` or `CLIENT_NAME KEY`; `#`

@@ -39,10 +39,12 @@ pub enum GatewayError {
     NotReady(String),
     #[error("gateway at capacity: {0} steps in flight; retry later")]
     Overloaded(usize),
+    /// A Session stream's observation that waited behind the running step
+    /// until a newer one pushed it out of the full queue.
     #[error(
-        "session queue full: {0} observations already wait behind the running step; this one is dropped"
+        "superseded by observation {newer_seq}: the session queue ({queue}) was full behind the running step, so the oldest waiting observation is dropped"
     )]
-    SessionQueueFull(usize),
+    Superseded { newer_seq: u64, queue: usize },
     #[error("rate limit of {per_sec} steps/s exceeded for client {client:?}")]
     RateLimited { client: String, per_sec: f64 },
 }
@@ -69,6 +71,13 @@ impl GatewayError {
             Self::BackendTimeout { .. } => true,
             _ => false,
         }
+    }
+
+    /// Failures that say the replica serves another model than the
+    /// request expects (a restart with another bundle): it gets no step
+    /// until it is admitted again ([`crate::backends::Backends::refresh`]).
+    pub fn withdraws_replica(&self) -> bool {
+        matches!(self, Self::Backend { status, .. } if status.code() == Code::Aborted)
     }
 
     /// The status code a backend's reply maps to, if this came from one.
@@ -102,7 +111,7 @@ impl GatewayError {
             }
             GatewayError::BadReply { .. } => Code::Internal,
             GatewayError::Overloaded(_)
-            | GatewayError::SessionQueueFull(_)
+            | GatewayError::Superseded { .. }
             | GatewayError::RateLimited { .. } => Code::ResourceExhausted,
         }
     }

@@ -6,7 +6,8 @@
 //! - `backends`: the four stage services and the object models every
 //!   replica must know.
 //! - `session`: per-session observation windows (the stage replicas are
-//!   stateless).
+//!   stateless); `session_queue`: the observations waiting behind a
+//!   session's running step, newest kept.
 //! - `step`: one control step, pose tracker → point-cloud → encoder → policy,
 //!   a span and a timing per stage.
 //! - `auth`: API keys and per-client rate limits.
@@ -20,6 +21,7 @@ mod error;
 mod replicas;
 mod service;
 mod session;
+mod session_queue;
 mod step;
 
 use std::future::Future;

@@ -89,8 +89,15 @@ impl Replica {
             .unwrap_or(false)
     }
 
+    /// Takes the replica out of the balancing until it is prepared again,
+    /// as a newly found one is ([`ReplicaSet::waiting`]); any ejection ends.
+    pub fn withdraw(&self) {
+        self.admitted.store(false, Ordering::Relaxed);
+        self.answered();
+    }
+
     /// Ends the ejection: the replica answered.
-    fn answered(&self) {
+    pub fn answered(&self) {
         if let Ok(mut ejection) = self.ejection.lock() {
             *ejection = Ejection::default();
         }
@@ -206,11 +213,15 @@ impl ReplicaSet {
         }
     }
 
-    /// Health-checks every ejected replica whose check is due: SERVING ends
-    /// its ejection, anything else (no answer within `timeout` included)
-    /// ejects it for twice as long.
-    pub async fn probe_ejected(&self, timeout: Duration) {
+    /// Health-checks every ejected replica whose check is due and returns
+    /// those that answer SERVING, still ejected: the caller prepares each
+    /// again before it ends the ejection, since what answers at the address
+    /// may be a restarted process that has forgotten the registered objects
+    /// or serves another bundle. Anything but SERVING (no answer within
+    /// `timeout` included) ejects the replica for twice as long.
+    pub async fn probe_ejected(&self, timeout: Duration) -> Vec<Arc<Replica>> {
         let now = Instant::now();
+        let mut serving = Vec::new();
         for replica in self.all().into_iter().filter(|r| r.check_due(now)) {
             let checked = tokio::time::timeout(
                 timeout,
@@ -220,7 +231,7 @@ impl ReplicaSet {
             match checked {
                 Ok(Ok(cordvip_rpc::HealthStatus::Serving)) => {
                     tracing::info!(stage = self.stage, addr = %replica.addr, "ejected replica SERVING again");
-                    replica.answered();
+                    serving.push(replica);
                 }
                 other => {
                     let backoff = replica.failed(Instant::now());
@@ -228,6 +239,7 @@ impl ReplicaSet {
                 }
             }
         }
+        serving
     }
 
     /// The replicas found but not admitted yet.
@@ -347,6 +359,10 @@ impl ReplicaSet {
             }),
         };
         match &result {
+            Err(error) if error.withdraws_replica() => {
+                tracing::warn!(stage = self.stage, addr = %replica.addr, %error, "replica withdrawn until it is admitted again");
+                replica.withdraw();
+            }
             Err(error) if error.ejects_replica() => {
                 let backoff = replica.failed(Instant::now());
                 tracing::warn!(
@@ -436,6 +452,10 @@ mod tests {
         failing.answered();
         assert!(!failing.is_ejected() && !failing.check_due(now + MAX_EJECTION));
         assert_eq!(failing.failed(now), FIRST_EJECTION);
+        // Withdrawn, it gets no step until admitted again, even alone.
+        failing.withdraw();
+        assert!(!failing.is_ejected() && set.waiting().len() == 1);
+        assert_eq!(set.pick(&[healthy]).map(|r| r.addr), None);
     }
 
     #[tokio::test]
@@ -444,7 +464,11 @@ mod tests {
         let set = set_of(&[1]);
         let replica = set.all()[0].clone();
         replica.failed(Instant::now() - FIRST_EJECTION);
-        set.probe_ejected(Duration::from_millis(500)).await;
+        assert!(
+            set.probe_ejected(Duration::from_millis(500))
+                .await
+                .is_empty()
+        );
         assert!(replica.is_ejected());
         assert!(
             !replica.check_due(Instant::now()),

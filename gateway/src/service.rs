@@ -20,6 +20,7 @@ use crate::config::GatewayConfig;
 use crate::error::GatewayError;
 use crate::replicas::{Replica, ReplicaSet, request};
 use crate::session::{Session, Sessions, padded_window};
+use crate::session_queue::SessionQueue;
 use crate::step::{ModelNeeds, Pipeline, Timings, noise_seed};
 
 /// The metrics' name for a whole step (its latency is the reply's
@@ -500,8 +501,9 @@ impl gateway_server::Gateway for GatewayRpc {
 }
 
 /// One edge agent's stream: a hello, then observations answered in order
-/// by one step worker; a backlog beyond `--session-queue` is answered with
-/// StepErrors instead of piling up latency. The stream's tasks run in the
+/// by one step worker; when more than `--session-queue` wait, the oldest
+/// is answered with a StepError instead of piling up latency, so the
+/// newest observation is always the one served next. The stream's tasks run in the
 /// call's span, the fallback parent of steps whose observation carries no
 /// trace context.
 fn serve_session(
@@ -565,14 +567,16 @@ fn serve_session(
         let _open = gateway.metrics.session_open();
         // Each waiting observation holds a unit of the queue gauge, given
         // back when the worker takes it or the queue is dropped with it.
-        let (steps, mut pending) =
-            mpsc::channel::<(v1::Observation, GaugeGuard)>(gateway.config.session_queue.max(1));
+        let pending = Arc::new(SessionQueue::<(v1::Observation, GaugeGuard)>::new(
+            gateway.config.session_queue,
+        ));
         let worker = {
             let gateway = Arc::clone(&gateway);
             let out = out.clone();
             let client = client.clone();
+            let pending = Arc::clone(&pending);
             let answer = async move {
-                while let Some((observation, queued)) = pending.recv().await {
+                while let Some((observation, queued)) = pending.pop().await {
                     drop(queued);
                     let seq = observation.seq;
                     let reply = match gateway
@@ -626,12 +630,19 @@ fn serve_session(
                         }
                         continue;
                     }
-                    if let Err(mpsc::error::TrySendError::Full(_)) =
-                        steps.try_send((observation, gateway.metrics.queued()))
+                    if let Some((displaced, _)) =
+                        pending.push((observation, gateway.metrics.queued()))
                     {
                         gateway.metrics.record_shed("session_queue");
-                        let error = GatewayError::SessionQueueFull(gateway.config.session_queue);
-                        if out.send(to_edge(step_error(seq, error))).await.is_err() {
+                        let error = GatewayError::Superseded {
+                            newer_seq: seq,
+                            queue: gateway.config.session_queue,
+                        };
+                        if out
+                            .send(to_edge(step_error(displaced.seq, error)))
+                            .await
+                            .is_err()
+                        {
                             break;
                         }
                     }
@@ -649,7 +660,7 @@ fn serve_session(
                 }
             }
         }
-        drop(steps);
+        pending.close();
         let _ = worker.await;
         tracing::info!(session = %hello.session_id, "session stream closed");
     };

@@ -508,6 +508,7 @@ impl Pipeline<'_> {
             .collect();
         let message = v1::EncodeFramesRequest {
             frames: encoder_frames,
+            expected_model_id: self.model.info.model_id.clone(),
         };
         let timeout = self.backends.call_timeout;
         let encode = self
@@ -603,6 +604,7 @@ impl Pipeline<'_> {
             window: window.iter().map(|f| f.features.clone()).collect(),
             joint_states: Some(encode_f32(&[n_obs, cordvip_proto::JOINT_COUNT], &joints)),
             with_contact_map: false,
+            expected_model_id: self.model.info.model_id.clone(),
         };
         let timeout = self.backends.call_timeout;
         let fuse = self
@@ -621,6 +623,7 @@ impl Pipeline<'_> {
             initial_noise: None,
             session_id: answers.session_id.clone(),
             seq: answers.seq,
+            expected_model_id: self.model.info.model_id.clone(),
         };
         let predict = self
             .backends

@@ -103,7 +103,10 @@ impl Step {
         let frames = (0..new_frames).map(|i| self.frame(i as f32)).collect();
         let encoded = self
             .encoder
-            .encode_frames(v1::EncodeFramesRequest { frames })
+            .encode_frames(v1::EncodeFramesRequest {
+                frames,
+                ..Default::default()
+            })
             .await
             .unwrap()
             .into_inner()
@@ -122,6 +125,7 @@ impl Step {
                 window: cached.clone(),
                 joint_states: Some(encode_f32(&[n_obs, cordvip_proto::JOINT_COUNT], &joints)),
                 with_contact_map: false,
+                ..Default::default()
             })
             .await
             .unwrap()

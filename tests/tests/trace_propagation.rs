@@ -292,6 +292,7 @@ async fn a_call_continues_through_the_policy_batcher(
             initial_noise: None,
             session_id: "session-a".into(),
             seq: 3,
+            ..Default::default()
         }))
         .await
         .unwrap();

@@ -74,7 +74,7 @@ const MAX_DEADLINE_MISSES_AFTER_KILL: u64 = EDGE_MAX_STEPS as u64 / 3;
 /// Observations dropped with a StepError in that episode: those that
 /// arrive while the step on the dying replica waits for its failure to
 /// show (a connect timeout, 500 ms) find the session queue (2) full and
-/// are shed. Two seconds of them at 5 Hz; more means the steps kept going
+/// push out the oldest waiting ones, which are shed. Two seconds of them at 5 Hz; more means the steps kept going
 /// to the dead replica.
 const MAX_STEP_ERRORS_AFTER_KILL: u64 = 10;
 /// deploy/docker/check-traces.py polls the trace viewer for up to 60 s

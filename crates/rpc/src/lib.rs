@@ -108,6 +108,24 @@ pub fn parse_object_points(value: &str) -> Result<(String, u32), String> {
     Ok((id.to_owned(), points))
 }
 
+/// The check of a request that names the model its caller expects
+/// (`expected`; empty: any): ABORTED when this server's bundle is
+/// `served` instead, so that a gateway which reached a replica restarted
+/// with another bundle retries elsewhere rather than mixing two models in
+/// one session's steps.
+pub fn check_expected_model(
+    field: &str,
+    expected: &str,
+    served: &str,
+) -> Result<(), tonic::Status> {
+    if expected.is_empty() || expected == served {
+        return Ok(());
+    }
+    Err(tonic::Status::aborted(format!(
+        "{field}: the caller expects model {expected:?}, this replica serves {served:?}"
+    )))
+}
+
 pub async fn bind(addr: SocketAddr) -> Result<TcpListener, RpcError> {
     TcpListener::bind(addr)
         .await
@@ -395,5 +413,21 @@ pub fn shutdown_signal() -> impl Future<Output = ()> + Send {
             std::future::pending::<()>().await;
         }
         tracing::info!("shutdown signal received");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_request_for_another_model_is_aborted_and_says_both() {
+        assert!(check_expected_model("R.expected_model_id", "", "m-1").is_ok());
+        assert!(check_expected_model("R.expected_model_id", "m-1", "m-1").is_ok());
+        let refused = check_expected_model("R.expected_model_id", "m-2", "m-1").unwrap_err();
+        assert_eq!(refused.code(), tonic::Code::Aborted);
+        for part in ["R.expected_model_id", "\"m-2\"", "\"m-1\""] {
+            assert!(refused.message().contains(part), "{}", refused.message());
+        }
     }
 }

@@ -97,6 +97,11 @@ impl EncoderService for EncoderRpc {
         request: Request<v1::EncodeFramesRequest>,
     ) -> Result<Response<v1::EncodeFramesReply>, Status> {
         let request = request.into_inner();
+        cordvip_rpc::check_expected_model(
+            "EncodeFramesRequest.expected_model_id",
+            &request.expected_model_id,
+            &self.engine.manifest().model_id,
+        )?;
         let count = request.frames.len();
         if count == 0 {
             return Err(FieldError::new("EncodeFramesRequest.frames", "holds no frames").into());
@@ -134,6 +139,11 @@ impl EncoderService for EncoderRpc {
     ) -> Result<Response<v1::FuseWindowReply>, Status> {
         let request = request.into_inner();
         let manifest = self.engine.manifest();
+        cordvip_rpc::check_expected_model(
+            "FuseWindowRequest.expected_model_id",
+            &request.expected_model_id,
+            &manifest.model_id,
+        )?;
         let o = &manifest.observation;
         if request.window.len() != o.n_obs_steps {
             return Err(FieldError::new(

@@ -50,6 +50,11 @@ impl PolicyService for PolicyRpc {
     ) -> Result<Response<v1::PredictReply>, Status> {
         let request = request.into_inner();
         let m = &self.manifest;
+        cordvip_rpc::check_expected_model(
+            "PredictRequest.expected_model_id",
+            &request.expected_model_id,
+            &m.model_id,
+        )?;
         let horizon = m.action.horizon;
         let condition = Tensor::decode_exact(
             "PredictRequest.condition",

@@ -105,6 +105,7 @@ async fn a_step_is_the_composition_of_the_stage_services() {
                 object_points: Some(squeeze(clouds.object_points)),
                 ..Default::default()
             }],
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -115,6 +116,7 @@ async fn a_step_is_the_composition_of_the_stage_services() {
             window: vec![features[0].clone(), features[0].clone()],
             joint_states: Some(encode_f32(&[2, 22], &[0.1; 44])),
             with_contact_map: false,
+            ..Default::default()
         })
         .await
         .unwrap()

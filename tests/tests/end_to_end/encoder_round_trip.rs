@@ -64,7 +64,10 @@ async fn frames_are_encoded_and_windows_fused_as_the_manifest_says() {
         })
         .collect();
     let reply = client
-        .encode_frames(v1::EncodeFramesRequest { frames })
+        .encode_frames(v1::EncodeFramesRequest {
+            frames,
+            ..Default::default()
+        })
         .await
         .unwrap()
         .into_inner();
@@ -103,6 +106,7 @@ async fn frames_are_encoded_and_windows_fused_as_the_manifest_says() {
             window: window.clone(),
             joint_states: Some(encode_f32(&[2, 22], &joints)),
             with_contact_map: true,
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -130,6 +134,7 @@ async fn frames_are_encoded_and_windows_fused_as_the_manifest_says() {
             window,
             joint_states: Some(encode_f32(&[2, 22], &joints)),
             with_contact_map: false,
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -156,6 +161,7 @@ async fn a_state_based_bundle_encodes_the_normalized_pose_and_has_no_contact() {
                 object_in_base: Some(encode_pose(&pose)),
                 ..Default::default()
             }],
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -183,6 +189,7 @@ async fn a_state_based_bundle_encodes_the_normalized_pose_and_has_no_contact() {
             ],
             joint_states: Some(encode_f32(&[2, 22], &[0.0; 44])),
             with_contact_map: true,
+            ..Default::default()
         })
         .await
         .unwrap_err();

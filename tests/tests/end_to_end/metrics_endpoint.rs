@@ -100,6 +100,7 @@ async fn policy_metrics_show_batches_queue_and_ddim_stages_but_not_the_warm_up()
             initial_noise: None,
             session_id: "metrics".into(),
             seq: 1,
+            ..Default::default()
         })
         .await
         .unwrap();

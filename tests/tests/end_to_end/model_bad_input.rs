@@ -99,7 +99,10 @@ async fn encoder_refuses_bad_frames_and_windows() {
         )),
         ..Default::default()
     };
-    let frames = |frames: Vec<v1::EncoderFrame>| v1::EncodeFramesRequest { frames };
+    let frames = |frames: Vec<v1::EncoderFrame>| v1::EncodeFramesRequest {
+        frames,
+        ..Default::default()
+    };
 
     assert_invalid(
         client.encode_frames(frames(vec![])).await,
@@ -133,6 +136,7 @@ async fn encoder_refuses_bad_frames_and_windows() {
         window,
         joint_states: Some(joints),
         with_contact_map: false,
+        ..Default::default()
     };
     let joints = encode_f32(&[2, 22], &[0.0; 44]);
     assert_invalid(

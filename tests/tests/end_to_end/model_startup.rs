@@ -89,6 +89,7 @@ async fn an_exported_bundle_serves_frames_to_actions() {
     let frames = encoder_client
         .encode_frames(v1::EncodeFramesRequest {
             frames: vec![frame; o.n_obs_steps],
+            ..Default::default()
         })
         .await
         .unwrap()
@@ -102,6 +103,7 @@ async fn an_exported_bundle_serves_frames_to_actions() {
                 &vec![0.1; o.n_obs_steps * 22],
             )),
             with_contact_map: manifest.has_contact(),
+            ..Default::default()
         })
         .await
         .unwrap()

@@ -80,7 +80,10 @@ async fn rust_services_reproduce_the_pytorch_actions() {
     let mut policy_client = PolicyServiceClient::new(policy.channel().await);
 
     let features = encoder_client
-        .encode_frames(v1::EncodeFramesRequest { frames })
+        .encode_frames(v1::EncodeFramesRequest {
+            frames,
+            ..Default::default()
+        })
         .await
         .unwrap()
         .into_inner()
@@ -93,6 +96,7 @@ async fn rust_services_reproduce_the_pytorch_actions() {
                 &floats(&inputs["joint_state"]),
             )),
             with_contact_map: false,
+            ..Default::default()
         })
         .await
         .unwrap()

@@ -24,6 +24,7 @@ fn predict_request(condition: &[f32], seed: u64) -> v1::PredictRequest {
         initial_noise: None,
         session_id: "test".into(),
         seq: 0,
+        ..Default::default()
     }
 }
 
