@@ -69,9 +69,8 @@ pub fn bench_bundle(preset: &str, root: &Path) -> (PathBuf, PathBuf) {
     (bundle, checkpoint)
 }
 
-/// The `q` quantile (0..=1) of `sorted` values, nearest rank; `sorted` must
-/// not be empty.
-pub fn percentile(sorted: &[f64], q: f64) -> f64 {
-    let index = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[index]
+/// [`cordvip_telemetry::percentile`] for the benches' tables: NaN, printed
+/// as such, when a row has no samples.
+pub fn percentile(sorted: &[f64], fraction: f64) -> f64 {
+    cordvip_telemetry::percentile(sorted, fraction).unwrap_or(f64::NAN)
 }

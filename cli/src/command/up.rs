@@ -18,6 +18,7 @@ use cordvip_edge::EdgeConfig;
 use cordvip_edge::config::SimPoses;
 use cordvip_edge::episodes::EpisodeOutcome;
 use cordvip_rpc::ports;
+use cordvip_telemetry::percentile;
 use tokio::net::TcpListener;
 use tokio::sync::watch;
 use tokio::task::JoinHandle;
@@ -186,13 +187,6 @@ fn print_episode(outcome: &EpisodeOutcome) {
         );
     }
     println!("{}", report::verdict_line(outcome));
-}
-
-/// Nearest-rank percentile of sorted values.
-fn percentile(sorted: &[f64], fraction: f64) -> Option<f64> {
-    let last = sorted.len().checked_sub(1)?;
-    let rank = ((sorted.len() as f64 * fraction).ceil() as usize).clamp(1, last + 1) - 1;
-    sorted.get(rank).copied()
 }
 
 /// The services, each a task of this process on its own loopback port.
@@ -422,14 +416,6 @@ impl Drop for SimulatedCell {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn percentiles_are_nearest_rank() {
-        let values = [1.0, 2.0, 3.0, 4.0];
-        assert_eq!(percentile(&values, 0.5), Some(2.0));
-        assert_eq!(percentile(&values, 0.99), Some(4.0));
-        assert_eq!(percentile(&[], 0.5), None);
-    }
 
     #[test]
     fn embedded_configs_parse_like_the_command_line() {

@@ -39,7 +39,9 @@ pub use config::{
 };
 pub use error::TelemetryError;
 pub use grpc_server::{GrpcServerLayer, GrpcServerService};
-pub use metrics::{GaugeGuard, METRICS_CONTENT_TYPE, Metrics, StageTimer, serve_metrics};
+pub use metrics::{
+    GaugeGuard, METRICS_CONTENT_TYPE, Metrics, StageTimer, percentile, serve_metrics,
+};
 pub use propagation::{
     TraceContextInterceptor, add_link, inject_context, set_parent_from_fields, trace_context_fields,
 };

@@ -88,6 +88,15 @@ struct Instruments {
     batch_size: Family<ServiceLabels, Histogram, fn() -> Histogram>,
 }
 
+/// The nearest-rank percentile (`fraction` in 0..=1) of `sorted` values,
+/// ascending; `None` when there are none. The one definition the latency
+/// reports and benchmarks share, so that their p50 and p99 agree.
+pub fn percentile<T: Copy>(sorted: &[T], fraction: f64) -> Option<T> {
+    let last = sorted.len().checked_sub(1)?;
+    let rank = ((sorted.len() as f64 * fraction).ceil() as usize).clamp(1, last + 1) - 1;
+    sorted.get(rank).copied()
+}
+
 /// The metrics of one service; every series carries `service="<name>"`.
 /// Cheap to clone (shared).
 #[derive(Clone)]
@@ -446,6 +455,17 @@ mod tests {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
     use super::*;
+
+    #[test]
+    fn percentiles_are_nearest_rank() {
+        let values = [1.0, 2.0, 3.0, 4.0];
+        assert_eq!(percentile(&values, 0.5), Some(2.0));
+        assert_eq!(percentile(&values, 0.99), Some(4.0));
+        assert_eq!(percentile(&values, 0.0), Some(1.0));
+        assert_eq!(percentile::<f64>(&[], 0.5), None);
+        let durations = [Duration::from_millis(3), Duration::from_millis(9)];
+        assert_eq!(percentile(&durations, 0.5), Some(Duration::from_millis(3)));
+    }
 
     #[test]
     fn the_text_holds_each_instrument_after_an_observation() {

@@ -16,18 +16,14 @@ use cordvip_dynamixel::fake::FakeBus;
 use cordvip_dynamixel::instruction;
 use cordvip_dynamixel::leap::MOTOR_COUNT;
 use cordvip_dynamixel::{BusConfig, LeapConfig, LeapHand};
-
-fn percentile(sorted: &[Duration], fraction: f64) -> Duration {
-    let index = ((sorted.len() as f64 - 1.0) * fraction).round() as usize;
-    sorted[index.min(sorted.len() - 1)]
-}
+use cordvip_telemetry::percentile;
 
 fn report(name: &str, mut samples: Vec<Duration>) {
     samples.sort();
     println!(
         "{name:<34} p50 {:>7.1} µs  p99 {:>7.1} µs  max {:>7.1} µs  ({} cycles)",
-        percentile(&samples, 0.5).as_secs_f64() * 1e6,
-        percentile(&samples, 0.99).as_secs_f64() * 1e6,
+        percentile(&samples, 0.5).unwrap_or_default().as_secs_f64() * 1e6,
+        percentile(&samples, 0.99).unwrap_or_default().as_secs_f64() * 1e6,
         samples.last().map_or(0.0, |d| d.as_secs_f64() * 1e6),
         samples.len()
     );

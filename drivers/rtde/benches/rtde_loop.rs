@@ -13,20 +13,16 @@ use std::time::{Duration, Instant};
 
 use cordvip_rtde::UrArm;
 use cordvip_rtde::fake::{FakeUr, FakeUrConfig};
+use cordvip_telemetry::percentile;
 
 const PACKAGE_TIMEOUT: Duration = Duration::from_millis(100);
-
-fn percentile(sorted: &[f64], fraction: f64) -> f64 {
-    let index = ((sorted.len() as f64 - 1.0) * fraction).round() as usize;
-    sorted[index.min(sorted.len() - 1)]
-}
 
 fn report(name: &str, mut samples_us: Vec<f64>) {
     samples_us.sort_by(f64::total_cmp);
     println!(
         "{name:<36} p50 {:>7.1} µs  p99 {:>7.1} µs  max {:>7.1} µs",
-        percentile(&samples_us, 0.5),
-        percentile(&samples_us, 0.99),
+        percentile(&samples_us, 0.5).unwrap_or(f64::NAN),
+        percentile(&samples_us, 0.99).unwrap_or(f64::NAN),
         samples_us.last().copied().unwrap_or(0.0)
     );
 }

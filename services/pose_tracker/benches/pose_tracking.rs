@@ -14,7 +14,7 @@
 #![allow(clippy::expect_used, clippy::unwrap_used)]
 
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use clap::Parser;
 use cordvip_geometry::object_cloud::ObjectModel;
@@ -26,6 +26,7 @@ use cordvip_pose_tracker::testing::{
 use cordvip_pose_tracker::tracker::{
     DepthFrame, OwnedDepth, Track, TrackStatus, TrackedModel, TrackerSettings,
 };
+use cordvip_telemetry::percentile;
 use nalgebra::Isometry3;
 
 const FULL_FRAMES: usize = 120;
@@ -82,11 +83,6 @@ fn sequence(name: &'static str, count: usize, with_hand: bool) -> Sequence {
     }
 }
 
-fn percentile(sorted: &[Duration], p: f64) -> Duration {
-    let index = ((sorted.len() - 1) as f64 * p).round() as usize;
-    sorted[index]
-}
-
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let quick = args.iter().any(|a| a == "--quick")
@@ -141,7 +137,7 @@ fn main() {
             }
         }
         times.sort();
-        let median = percentile(&times, 0.5);
+        let median = percentile(&times, 0.5).unwrap_or_default();
         let n = errors.len().max(1) as f64;
         let mean_m = errors.iter().map(|e| e.0).sum::<f64>() / n;
         let mean_rad = errors.iter().map(|e| e.1).sum::<f64>() / n;
@@ -151,7 +147,7 @@ fn main() {
             "| {} | {:.2} ms | {:.2} ms | {:.0} Hz | {}/{} | {:.2} mm, {:.2}° | {:.2} mm, {:.2}° |",
             sequence.name,
             median.as_secs_f64() * 1e3,
-            percentile(&times, 0.99).as_secs_f64() * 1e3,
+            percentile(&times, 0.99).unwrap_or_default().as_secs_f64() * 1e3,
             1.0 / median.as_secs_f64(),
             tracked,
             sequence.frames.len(),

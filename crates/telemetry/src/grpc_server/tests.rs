@@ -208,16 +208,22 @@ fn a_reply_dropped_before_its_status_counts_as_cancelled() {
     let runtime = tokio::runtime::Builder::new_current_thread()
         .build()
         .unwrap();
-    runtime.block_on(async {
-        let mut service = GrpcServerLayer::with_metrics(metrics.clone()).layer(Handler {
-            code: tonic::Code::Ok,
-            in_headers: false,
+    // Under a capturing subscriber although no span is checked: hitting the
+    // layer's span callsites first with no subscriber at all would cache
+    // their interest as "never" while a parallel test that captures them
+    // may be between its interest rebuild and its call.
+    capture_spans(|| {
+        runtime.block_on(async {
+            let mut service = GrpcServerLayer::with_metrics(metrics.clone()).layer(Handler {
+                code: tonic::Code::Ok,
+                in_headers: false,
+            });
+            let response = service
+                .call(request("/cordvip.v1.EncoderService/FuseWindow", None))
+                .await
+                .unwrap();
+            drop(response);
         });
-        let response = service
-            .call(request("/cordvip.v1.EncoderService/FuseWindow", None))
-            .await
-            .unwrap();
-        drop(response);
     });
     assert!(metrics.encode().contains(
         "rpc_requests_total{service=\"test\",method=\"cordvip.v1.EncoderService/FuseWindow\",code=\"Cancelled\"} 1"
