@@ -283,7 +283,12 @@ pub struct SessionStats {
     pub chunks_received: u64,
     /// Chunks that failed to decode (a bad shape, a missing time, …).
     pub chunks_rejected: u64,
+    /// Observations the gateway could not answer, shed ones excepted.
     pub step_errors: u64,
+    /// Observations the gateway shed (RESOURCE_EXHAUSTED: at capacity,
+    /// rate-limited, or pushed out of its session queue by newer ones):
+    /// load, not a failure of a step.
+    pub steps_shed: u64,
     pub sessions_accepted: u64,
     pub connect_failures: u64,
     /// Captures whose camera frame or object poses could not be read.
@@ -562,7 +567,11 @@ impl Session {
             }
             Some(Inbound::Stop(stop)) => Some(stop.reason),
             Some(Inbound::Error(error)) => {
-                self.stats.step_errors += 1;
+                if error.code == tonic::Code::ResourceExhausted as i32 {
+                    self.stats.steps_shed += 1;
+                } else {
+                    self.stats.step_errors += 1;
+                }
                 self.fail_step(error.seq, &error.message);
                 tracing::warn!(seq = error.seq, code = error.code, message = %error.message, "the gateway could not answer an observation");
                 None

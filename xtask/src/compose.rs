@@ -65,18 +65,14 @@ const POLICY_REPLICAS: usize = 2;
 /// How long into the episode one policy replica is killed: 15 of its
 /// 60 steps, once the first steps have warmed both replicas.
 const KILL_POLICY_AFTER: Duration = Duration::from_secs(3);
-/// Observations answered late or never, allowed in the episode a policy
-/// replica dies in (a third of it): the first steps through a cold stack
-/// (on this 2-core machine the first chunk takes about a second), the step
-/// in flight on the dying replica, retried on the other, and steps slowed
-/// by a loaded machine.
-const MAX_DEADLINE_MISSES_AFTER_KILL: u64 = EDGE_MAX_STEPS as u64 / 3;
-/// Observations dropped with a StepError in that episode: those that
-/// arrive while the step on the dying replica waits for its failure to
-/// show (a connect timeout, 500 ms) find the session queue (2) full and
-/// push out the oldest waiting ones, which are shed. Two seconds of them at 5 Hz; more means the steps kept going
-/// to the dead replica.
-const MAX_STEP_ERRORS_AFTER_KILL: u64 = 10;
+/// Observations that must be answered in the episode a policy replica dies
+/// in: half of its steps. Late answers and observations the gateway shed
+/// (the session queue fills while the step on the dying replica waits for
+/// its connect timeout, and whenever the machine runs the stack slower than
+/// 5 Hz) are printed, not bounded: they measure the machine (a third of
+/// the episode on one 2-core VM, more than half on a slower one), where a
+/// step lost to the kill is a fault on any.
+const MIN_ANSWERED_AFTER_KILL: u64 = EDGE_MAX_STEPS as u64 / 2;
 /// deploy/docker/check-traces.py polls the trace viewer for up to 60 s
 /// (its DEADLINE_SECS) and gives its verdict itself; this only stops an
 /// `exec` that hangs.
@@ -531,25 +527,27 @@ impl Drop for Stack<'_> {
     }
 }
 
-/// The episode a policy replica died in went on: the step on the dead
-/// replica is retried on the other, at most `MAX_STEP_ERRORS_AFTER_KILL`
-/// observations were shed meanwhile and at most
-/// `MAX_DEADLINE_MISSES_AFTER_KILL` missed their deadline.
+/// The episode a policy replica died in went on: no step failed (the one
+/// in flight on the dying replica was retried on the other; shed ones are
+/// load, not failures), and at least `MIN_ANSWERED_AFTER_KILL`
+/// observations were answered. Prints the deadline misses and the shed.
 fn check_episode_survived(verdict: &str) -> Result<(), String> {
     let errors = count_before(verdict, " step errors")?;
+    let shed = count_before(verdict, " shed")?;
     let misses = count_before(verdict, " past their ")?;
     let observations = count_before(verdict, " observations")?;
     eprintln!(
-        "compose: {misses} of {observations} observations missed their deadline and {errors} were shed while a policy replica died"
+        "compose: {misses} of {observations} observations missed their deadline, {shed} were shed and {errors} failed while a policy replica died"
     );
-    if errors > MAX_STEP_ERRORS_AFTER_KILL {
+    if errors > 0 {
         return Err(format!(
-            "{errors} steps failed after a policy replica died (at most {MAX_STEP_ERRORS_AFTER_KILL}): {verdict}"
+            "{errors} steps failed after a policy replica died: {verdict}"
         ));
     }
-    if misses > MAX_DEADLINE_MISSES_AFTER_KILL {
+    let answered = observations.saturating_sub(shed);
+    if answered < MIN_ANSWERED_AFTER_KILL {
         return Err(format!(
-            "{misses} observations missed their deadline (at most {MAX_DEADLINE_MISSES_AFTER_KILL}): {verdict}"
+            "only {answered} observations answered after a policy replica died (at least {MIN_ANSWERED_AFTER_KILL}): {verdict}"
         ));
     }
     Ok(())
@@ -763,23 +761,29 @@ mod tests {
     #[test]
     fn a_verdict_line_gives_its_counts() {
         let line = "episode e1 (task pickplace, seed 0): failure after 60 of 60 steps; \
-                    60 observations, 3 past their 200 ms deadline, 0 step errors, \
+                    60 observations, 3 past their 200 ms deadline, 0 step errors, 4 shed, \
                     12 late action steps, 0 watchdog holds";
         assert_eq!(count_before(line, " observations"), Ok(60));
         assert_eq!(count_before(line, " past their "), Ok(3));
         assert_eq!(count_before(line, " step errors"), Ok(0));
+        assert_eq!(count_before(line, " shed"), Ok(4));
         assert!(check_episode_survived(line).is_ok());
-        let lost = line.replace("0 step errors", "11 step errors");
+        let slow = line.replace("3 past", "50 past");
+        assert!(
+            check_episode_survived(&slow).is_ok(),
+            "lateness is reported"
+        );
+        let lost = line.replace("0 step errors", "1 step errors");
         assert!(
             check_episode_survived(&lost)
                 .unwrap_err()
-                .contains("11 steps failed")
+                .contains("1 steps failed")
         );
-        let late = line.replace("3 past", "21 past");
+        let starved = line.replace("4 shed", "31 shed");
         assert!(
-            check_episode_survived(&late)
+            check_episode_survived(&starved)
                 .unwrap_err()
-                .contains("21 observations missed")
+                .contains("only 29 observations answered")
         );
         assert!(count_before("no counts here", " step errors").is_err());
     }

@@ -83,14 +83,14 @@ pub mod report {
     use serde_json::{Map, Value, json};
 
     /// `episode … (task …, seed …): success after 31 of 120 steps; 31
-    /// observations, 0 past their 200 ms deadline, 0 step errors, 0 late
-    /// action steps, 0 watchdog holds`: the verdict, then how the stack
-    /// kept up.
+    /// observations, 0 past their 200 ms deadline, 0 step errors, 0 shed,
+    /// 0 late action steps, 0 watchdog holds`: the verdict, then how the
+    /// stack kept up.
     pub fn verdict_line(outcome: &EpisodeOutcome) -> String {
         let run = &outcome.run;
         format!(
             "episode {} (task {}, seed {}): {} after {} of {} steps; {} observations, \
-             {} past their {:.0} ms deadline, {} step errors, {} late action steps, \
+             {} past their {:.0} ms deadline, {} step errors, {} shed, {} late action steps, \
              {} watchdog holds",
             run.episode_id,
             outcome.task,
@@ -106,6 +106,7 @@ pub mod report {
             run.deadline_misses(),
             run.capture_period.as_secs_f64() * 1e3,
             run.session.step_errors,
+            run.session.steps_shed,
             run.servo.steps_late,
             run.servo.watchdog_holds,
         )
@@ -139,6 +140,7 @@ pub mod report {
             "observations_sent": run.session.observations_sent,
             "chunks_received": run.session.chunks_received,
             "step_errors": run.session.step_errors,
+            "steps_shed": run.session.steps_shed,
             "steps_late": run.servo.steps_late,
             "deadline_misses": run.deadline_misses(),
             "watchdog_holds": run.servo.watchdog_holds,
