@@ -183,6 +183,40 @@ impl Servers {
     }
 }
 
+impl Stack {
+    /// A stack of one policy replica whose gateway also dials `late` (policy
+    /// addresses the test bound, served later or never), with a 1 s call
+    /// timeout and no rate limit; the cup registered. Returns a client.
+    pub async fn with_late_policies(
+        runtime: &cordvip_bundle::RuntimeConfig,
+        late: &str,
+    ) -> (Self, GatewayClient<Channel>) {
+        let flags = [
+            "--policy",
+            late,
+            "--call-timeout-ms",
+            "1000",
+            "--rate-limit-per-sec",
+            "0",
+        ];
+        let stack = Self::start(runtime, 1, &flags).await;
+        let mut gateway = stack.client().await;
+        stack.register_cup(&mut gateway).await;
+        (stack, gateway)
+    }
+
+    /// A tiny bundle of this stack's spec whose manifest names another
+    /// model (`tiny-test-0002`).
+    pub fn other_model_bundle(&self) -> tempfile::TempDir {
+        let bundle = tiny_bundle(&self.spec);
+        let mut other = self.spec.manifest();
+        other.model_id = "tiny-test-0002".into();
+        cordvip_bundle::testing::write_manifest(bundle.path(), &other)
+            .expect("write the other model's manifest");
+        bundle
+    }
+}
+
 impl<Model> Stack<Model> {
     pub async fn client(&self) -> GatewayClient<Channel> {
         GatewayClient::new(self.gateway.channel().await)

@@ -7,7 +7,7 @@
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use cordvip_bundle::testing::{runtime_or_skip, write_manifest};
+use cordvip_bundle::testing::runtime_or_skip;
 use cordvip_e2e::stack::{Stack, policy_replicas_of_a_round};
 use cordvip_e2e::{model_flags, start_policy_on, tiny_bundle};
 
@@ -23,28 +23,11 @@ async fn a_late_replica_joins_only_if_it_serves_the_gateways_model() {
     let same_addr = same_listener.local_addr().unwrap().to_string();
     let other_addr = other_listener.local_addr().unwrap().to_string();
     let late = format!("{same_addr},{other_addr}");
-    let stack = Stack::start(
-        &runtime,
-        1,
-        &[
-            "--policy",
-            &late,
-            "--call-timeout-ms",
-            "1000",
-            "--rate-limit-per-sec",
-            "0",
-        ],
-    )
-    .await;
-    let mut gateway = stack.client().await;
-    stack.register_cup(&mut gateway).await;
+    let (stack, gateway) = Stack::with_late_policies(&runtime, &late).await;
     let first = stack.policies[0].addr.to_string();
 
     let bundle = tiny_bundle(&stack.spec);
-    let other_bundle = tiny_bundle(&stack.spec);
-    let mut other = stack.spec.manifest();
-    other.model_id = "tiny-test-0002".into();
-    write_manifest(other_bundle.path(), &other).unwrap();
+    let other_bundle = stack.other_model_bundle();
     let _other = start_policy_on(
         other_listener,
         &model_flags(other_bundle.path(), &runtime, &[]),

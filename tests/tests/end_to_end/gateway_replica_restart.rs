@@ -9,7 +9,7 @@ use std::collections::BTreeSet;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
-use cordvip_bundle::testing::{runtime_or_skip, write_manifest};
+use cordvip_bundle::testing::runtime_or_skip;
 use cordvip_e2e::stack::{Stack, policy_replicas_of_a_round};
 use cordvip_e2e::{model_flags, start_policy_on, tiny_bundle};
 
@@ -44,28 +44,11 @@ async fn a_replica_restarted_with_another_model_gets_no_step() {
     let listener = bind("127.0.0.1:0".parse().unwrap()).await;
     let addr = listener.local_addr().unwrap();
     let restarting = addr.to_string();
-    let stack = Stack::start(
-        &runtime,
-        1,
-        &[
-            "--policy",
-            &restarting,
-            "--call-timeout-ms",
-            "1000",
-            "--rate-limit-per-sec",
-            "0",
-        ],
-    )
-    .await;
-    let mut gateway = stack.client().await;
-    stack.register_cup(&mut gateway).await;
+    let (stack, gateway) = Stack::with_late_policies(&runtime, &restarting).await;
     let first = stack.policies[0].addr.to_string();
 
     let bundle = tiny_bundle(&stack.spec);
-    let other_bundle = tiny_bundle(&stack.spec);
-    let mut other = stack.spec.manifest();
-    other.model_id = "tiny-test-0002".into();
-    write_manifest(other_bundle.path(), &other).unwrap();
+    let other_bundle = stack.other_model_bundle();
     let same_flags = model_flags(bundle.path(), &runtime, &[]);
     let other_flags = model_flags(other_bundle.path(), &runtime, &[]);
 
