@@ -185,8 +185,9 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
             "--attention-ff-dim", "64", "--contact-head-hidden", "64",
             "--coordination-head-hidden", "32", "--down-dims", "16,32"]  # fmt: skip
     argv = ["make-bundle", "--task", "pickplace", "--demos", "1", "--out", str(out),
-            "--steps", "2", "--batch-size", "8", "--cordvip", str(cordvip_binary),
-            "--no-progress", *tiny]  # fmt: skip
+            "--steps", "2", "--batch-size", "8", "--train-batch-size", "4",
+            "--freeze-frame-encoder", "--cordvip", str(cordvip_binary), "--no-progress",
+            *tiny]  # fmt: skip
     assert main(argv) == 0
     assert "== export" in capsys.readouterr().out
     record = json.loads((out / "make-bundle.json").read_text())
@@ -194,6 +195,10 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
     assert record["command"].startswith("cordvip-sim make-bundle --task pickplace")
     assert record["stages"]["record"]["seeds"] == [0]
     assert record["stages"]["pretrain"]["steps"] == record["stages"]["train"]["steps"] == 2
+    pretrain, train = (record["stages"][s]["config"]["train"] for s in ("pretrain", "train"))
+    assert (pretrain["batch_size"], train["batch_size"]) == (8, 4)
+    assert train["freeze_frame_encoder"]
+    assert not pretrain["freeze_frame_encoder"]
     assert record["serving"]["gateway_flags"] == "--object-points bowl=200"
     manifest = read_manifest(out / "bundle")
     assert manifest["model_id"] == record["stages"]["export"]["model_id"]

@@ -49,6 +49,43 @@ def test_frozen_encoder_does_not_move(dataset_path, pretrain_run, tmp_path, tiny
         torch.testing.assert_close(value, before[key], rtol=0, atol=0)
 
 
+def test_frozen_frame_encoder_trains_fusion_on_cached_features(
+    dataset_path, pretrain_run, tmp_path, tiny_config
+):
+    config = tiny_config("train", steps=6, freeze_frame_encoder=True)
+    workspace = Workspace(config, dataset_path, tmp_path, pretrain_run.out_dir / "encoder.pt")
+    encoder = workspace.model.obs_encoder
+    assert "hand_point_cloud" not in workspace.arrays
+    # A batch of cached features conditions the U-Net exactly as the clouds themselves would.
+    ids = workspace.window_ids(0)
+    cached = workspace.batch(workspace.train_sampler, ids)
+    direct = {
+        k: torch.from_numpy(v)
+        for k, v in workspace.train_sampler.sample(
+            workspace.dataset.arrays, ids, dict.fromkeys(workspace.dataset.arrays, 4)
+        ).items()
+        if k != "joint_action"
+    }
+    with torch.no_grad():
+        torch.testing.assert_close(
+            workspace.model.condition(cached), workspace.model.condition(direct)
+        )
+    frame_before = [p.clone() for p in encoder.frame_encoder_parameters()]
+    fusion_before = [p.clone() for p in encoder.attention_robot.parameters()]
+    workspace.run(progress=False)
+    for before, after in zip(frame_before, encoder.frame_encoder_parameters(), strict=True):
+        torch.testing.assert_close(after, before, rtol=0, atol=0)
+    fusion_after = encoder.attention_robot.parameters()
+    moved = [not torch.equal(a, b) for a, b in zip(fusion_before, fusion_after, strict=True)]
+    assert any(moved), "window fusion did not train"
+
+
+def test_a_frozen_frame_encoder_must_be_pretrained(dataset_path, tmp_path, tiny_config):
+    config = tiny_config("train", "dp3", freeze_frame_encoder=True)
+    with pytest.raises(ValueError, match=r"frame encoder, but method dp3 has no"):
+        Workspace(config, dataset_path, tmp_path)
+
+
 def test_resume_continues_exactly(dataset_path, tmp_path, tiny_config):
     config = tiny_config("train", "state_dp", steps=8, checkpoint_every=4)
     straight = Workspace(config, dataset_path, tmp_path / "straight")

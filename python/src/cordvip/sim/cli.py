@@ -230,7 +230,9 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
         "--down-dims", type=positive_int_list, dest="unet_down_dims", help="e.g. 512,1024,2048"
     )
     optim = bundle.add_argument_group("optimisation, as cordvip-train's (default: the preset's)")
-    optim.add_argument("--batch-size", type=positive_int)
+    optim.add_argument("--batch-size", type=positive_int, help="of each stage")
+    optim.add_argument("--pretrain-batch-size", type=positive_int)
+    optim.add_argument("--train-batch-size", type=positive_int)
     optim.add_argument("--lr", type=positive_float)
     optim.add_argument("--warmup-steps", type=int)
     optim.add_argument("--checkpoint-every", type=positive_int)
@@ -238,6 +240,11 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
     optim.add_argument("--seed", type=int, help="training seed (default: the authors' 42)")
     optim.add_argument("--device", help="cpu (default) or cuda")
     optim.add_argument("--threads", type=positive_int, help="torch threads (default: one a core)")
+    optim.add_argument(
+        "--freeze-frame-encoder",
+        action="store_true",
+        help="policy training keeps the pretrained PointNets (cordvip-train's flag)",
+    )
 
 
 def add_eval_parser(commands: argparse._SubParsersAction) -> None:
@@ -486,6 +493,9 @@ def make_bundle(args: argparse.Namespace, argv: list[str]) -> int:
         train_steps=args.train_steps or args.steps,
         sizes={name: getattr(args, name) for name in MODEL_FLAGS},
         optimisation={name: getattr(args, name) for name in TRAIN_FLAGS if name != "steps"},
+        pretrain_batch_size=args.pretrain_batch_size,
+        train_batch_size=args.train_batch_size,
+        freeze_frame_encoder=args.freeze_frame_encoder,
         points=args.points,
         static_object_points=args.static_object_points,
         hand_sampling_mode=args.hand_sampling_mode,

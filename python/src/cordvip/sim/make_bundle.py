@@ -76,6 +76,13 @@ class BundleOptions:
     # keeps the preset's.
     sizes: dict[str, Any] = field(default_factory=dict)
     optimisation: dict[str, Any] = field(default_factory=dict)
+    # Batch size of one stage; None keeps `optimisation`'s (else the preset's). A policy stage
+    # on cached frame features can afford the authors' 256 where pretraining cannot.
+    pretrain_batch_size: int | None = None
+    train_batch_size: int | None = None
+    # cordvip-train train --freeze-frame-encoder: the policy stage keeps the pretrained
+    # PointNets and trains on their per-frame features.
+    freeze_frame_encoder: bool = False
     points: int | None = None
     static_object_points: int = DEFAULT_STATIC_OBJECT_POINTS
     hand_sampling_mode: str = "fps"
@@ -98,6 +105,9 @@ class BundleOptions:
         values.update({k: v for k, v in self.sizes.items() if v is not None})
         values.update({k: v for k, v in self.optimisation.items() if v is not None})
         values["steps"] = self.pretrain_steps if stage == "pretrain" else self.train_steps
+        batch_size = self.pretrain_batch_size if stage == "pretrain" else self.train_batch_size
+        if batch_size is not None:
+            values["batch_size"] = batch_size
         return argparse.Namespace(
             **values,
             data=data,
@@ -105,6 +115,7 @@ class BundleOptions:
             method=self.method,
             points=self.points,
             freeze_encoder=False,
+            freeze_frame_encoder=self.freeze_frame_encoder,
             hand_sampling_mode=self.hand_sampling_mode,
         )
 

@@ -93,6 +93,7 @@ def run_config_from_args(args: argparse.Namespace, stage: str) -> RunConfig:
     train = dataclasses.replace(train, **train_overrides)
     if stage == "train":
         train.freeze_encoder = args.freeze_encoder
+        train.freeze_frame_encoder = args.freeze_frame_encoder
     recorded = read_hand_sampling_mode(args.data)
     mode = args.hand_sampling_mode or recorded or "fps"
     if recorded is not None and mode != recorded:
@@ -131,6 +132,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_arguments(train)
     train.add_argument("--pretrained", type=Path, help="encoder.pt of a pretraining run")
     train.add_argument("--freeze-encoder", action="store_true", help="train the U-Net only")
+    train.add_argument(
+        "--freeze-frame-encoder",
+        action="store_true",
+        help="keep the pretrained PointNets and train window fusion + U-Net on their features,"
+        " computed once per dataset frame (much cheaper per step; the authors fine-tune all)",
+    )
 
     export = commands.add_parser("export", help="write the model bundle (ONNX + manifest)")
     export.add_argument("--checkpoint", required=True, type=Path)

@@ -130,7 +130,13 @@ class TrainConfig:
     ema_power: float = 0.75
     ema_inv_gamma: float = 1.0
     ema_max_decay: float = 0.9999
+    # Train the U-Net only: the whole observation encoder keeps its loaded weights.
     freeze_encoder: bool = False
+    # Keep the per-frame encoder (the PointNets: the bundle's frame_encoder graph) as loaded
+    # and train window fusion + U-Net. Its features are then computed once per dataset frame
+    # instead of once per window position and step, which makes a policy step ~50x cheaper
+    # on a CPU; the authors fine-tune the whole encoder (freeze_encoder false).
+    freeze_frame_encoder: bool = False
     val_ratio: float = 0.02
     split_seed: int = 0
     seed: int = 42

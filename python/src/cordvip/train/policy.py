@@ -25,6 +25,10 @@ from cordvip.train.model.observation_encoder import (
 )
 from cordvip.train.noise_scheduler import SCHEDULER_SETTINGS, make_ddim_scheduler
 
+# Batch key of precomputed per-frame features (B, n_obs, frame_feature_dim), which stand in
+# for the frame sources when the frame encoder is frozen (Workspace caches them).
+FRAME_FEATURES = "frame_features"
+
 
 def normalizer_channels(config: ModelConfig) -> dict[str, int]:
     """Normalizer keys of a method: its frame sources, joint_state and joint_action."""
@@ -67,8 +71,18 @@ class DiffusionPolicy(nn.Module):
         self.noise_scheduler = make_ddim_scheduler()
 
     def condition(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        if FRAME_FEATURES in obs:
+            joint_state = self.normalizer["joint_state"].normalize(obs["joint_state"])
+            return self.obs_encoder.fuse_window(obs[FRAME_FEATURES], joint_state)
         nobs = self.normalizer.normalize({k: obs[k] for k in observation_keys(self.config)})
         return self.obs_encoder(nobs)
+
+    @torch.no_grad()
+    def encode_frames(self, frames: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Raw frame sources, each (N, ...) -> (N, frame_feature_dim) features."""
+        sources = self.obs_encoder.frame_sources
+        normalized = self.normalizer.normalize({k: frames[k] for k in sources})
+        return self.obs_encoder.encode_frames(*(normalized[k] for k in sources))
 
     def compute_loss(
         self, batch: dict[str, torch.Tensor], generator: torch.Generator

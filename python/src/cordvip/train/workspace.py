@@ -30,7 +30,12 @@ from cordvip.train.config import CORDVIP_METHODS, ModelConfig, RunConfig
 from cordvip.train.dataset.sequence_sampler import SequenceSampler, episode_split
 from cordvip.train.dataset.zarr_store import DatasetError, ZarrDataset, read_dataset
 from cordvip.train.ema import ExponentialMovingAverage
-from cordvip.train.policy import DiffusionPolicy, PretrainModel, observation_keys
+from cordvip.train.policy import (
+    FRAME_FEATURES,
+    DiffusionPolicy,
+    PretrainModel,
+    observation_keys,
+)
 
 CHECKPOINT_FORMAT = "cordvip-train-checkpoint"
 ENCODER_FORMAT = "cordvip-pretrained-encoder"
@@ -47,6 +52,7 @@ ENCODER_FIELDS = (
     "n_obs_steps",
 )
 VAL_BATCHES = 4
+FRAME_FEATURE_CHUNK = 256  # dataset frames per forward pass when caching frame features
 
 
 def seed_everything(seed: int) -> None:
@@ -128,15 +134,15 @@ class Workspace:
         self.val_sampler = sampler(val_mask)
         if len(self.train_sampler) == 0:
             raise DatasetError(f"{data_path}: no training window fits the episodes")
-        # Observations are read for the first n_obs frames of a window only.
-        self.first_k = {k: n_obs for k in self.dataset.arrays if k != "joint_action"}
-
         self.model: nn.Module = (
             PretrainModel(config.model)
             if config.stage == "pretrain"
             else DiffusionPolicy(config.model)
         )
         self.model.normalizer.fit(self.dataset.arrays)
+        # What batches are gathered from: the dataset, or with a frozen frame encoder its
+        # cached features in place of the frame sources.
+        self.arrays = self.dataset.arrays
         if config.stage == "train":
             self._prepare_encoder(pretrained_encoder, load=not resume)
         self.model.to(self.device)
@@ -159,6 +165,10 @@ class Workspace:
         self.history = LossHistory()
         if resume:
             self.load_checkpoint(self.out_dir / CHECKPOINT_FILE)
+        if config.stage == "train" and (train.freeze_encoder or train.freeze_frame_encoder):
+            self.arrays = self._with_cached_frame_features(self.model)
+        # Observations are read for the first n_obs frames of a window only.
+        self.first_k = {k: n_obs for k in self.arrays if k != "joint_action"}
 
     def _prepare_encoder(self, pretrained_encoder: str | Path | None, load: bool) -> None:
         model_config = self.config.model
@@ -172,13 +182,40 @@ class Workspace:
             policy.load_pretrained_encoder(load_encoder_payload(pretrained_encoder, model_config))
         elif load and pretrained_encoder is not None:
             raise ValueError(f"method {model_config.method} does not load a pretrained encoder")
-        if self.config.train.freeze_encoder:
+        train = self.config.train
+        if train.freeze_frame_encoder and load and not model_config.is_pretrained:
+            raise ValueError(
+                "--freeze-frame-encoder keeps the pretrained frame encoder, but method"
+                f" {model_config.method} has no pretraining"
+            )
+        if train.freeze_encoder:
             policy.obs_encoder.requires_grad_(False)
+        if train.freeze_encoder or train.freeze_frame_encoder:
+            for parameter in policy.obs_encoder.frame_encoder_parameters():
+                parameter.requires_grad_(False)
+
+    def _with_cached_frame_features(self, policy: DiffusionPolicy) -> dict[str, np.ndarray]:
+        """The dataset with each frame's features in place of its frame sources.
+
+        Exact, not an approximation: the frame encoder has no dropout or batch norm, so a
+        frozen one gives every frame the same features in every window and step.
+        """
+        sources = policy.obs_encoder.frame_sources
+        arrays = self.dataset.arrays
+        n_frames = len(arrays["joint_state"])
+        chunks = []
+        for start in range(0, n_frames, FRAME_FEATURE_CHUNK):
+            frames = slice(start, start + FRAME_FEATURE_CHUNK)
+            chunk = {k: torch.from_numpy(arrays[k][frames]).to(self.device) for k in sources}
+            chunks.append(policy.encode_frames(chunk).cpu())
+        cached = {k: v for k, v in arrays.items() if k not in sources}
+        cached[FRAME_FEATURES] = torch.cat(chunks).numpy()
+        return cached
 
     # ---- optimisation -------------------------------------------------------------------
 
     def batch(self, sampler: SequenceSampler, window_ids: np.ndarray) -> dict[str, torch.Tensor]:
-        arrays = sampler.sample(self.dataset.arrays, window_ids, self.first_k)
+        arrays = sampler.sample(self.arrays, window_ids, self.first_k)
         return {k: torch.from_numpy(v).to(self.device) for k, v in arrays.items()}
 
     def window_ids(self, step: int) -> np.ndarray:

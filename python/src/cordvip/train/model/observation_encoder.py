@@ -38,6 +38,8 @@ class ObservationEncoder(nn.Module):
 
     # Dataset keys of the per-frame inputs, in frame_encoder graph order.
     frame_sources: tuple[str, ...]
+    # Attributes holding every parameter that encode_frames uses.
+    frame_modules: tuple[str, ...] = ()
     frame_feature_dim: int
     condition_dim: int
 
@@ -48,6 +50,9 @@ class ObservationEncoder(nn.Module):
     def fuse_window(self, frame_features: torch.Tensor, joint_states: torch.Tensor) -> torch.Tensor:
         """(B, T, frame_feature_dim), (B, T, 22) -> (B, condition_dim)."""
         raise NotImplementedError
+
+    def frame_encoder_parameters(self) -> list[nn.Parameter]:
+        return [p for name in self.frame_modules for p in getattr(self, name).parameters()]
 
     def window_features(self, nobs: dict[str, torch.Tensor]) -> torch.Tensor:
         """Frame features of a whole normalized observation window, (B, T, F)."""
@@ -64,6 +69,7 @@ class CordvipEncoder(ObservationEncoder):
     """The authors' PointROEncoder: two PointNets, robot/object and hand/arm cross-attention."""
 
     frame_sources = ("hand_point_cloud", "object_point_cloud")
+    frame_modules = ("encoder_robot", "encoder_object")
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -108,6 +114,7 @@ class Dp3Encoder(ObservationEncoder):
     """
 
     frame_sources = ("scene_point_cloud",)
+    frame_modules = ("scene_encoder",)
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
