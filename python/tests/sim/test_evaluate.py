@@ -451,14 +451,20 @@ def started_so_far(tmp_path: Path) -> list[dict]:
 # ---- the real stack -------------------------------------------------------------------------
 
 
-def test_eval_runs_the_shipped_bundle_through_the_served_stack(edge_binary_with, tmp_path, capsys):
-    cordvip_binary = edge_binary_with("--episodes")
+@pytest.mark.parametrize("sim_poses", ["ground-truth", "tracked"])
+def test_eval_runs_the_shipped_bundle_through_the_served_stack(
+    edge_binary_with, tmp_path, capsys, sim_poses
+):
+    cordvip_binary = edge_binary_with("--sim-poses")
     out = tmp_path / "out"
     argv = ["eval", "--bundle", f"cordvip={SHIPPED_BUNDLE}", "--task", "pickplace",
             "--trials", "1", "--seed", "0", "--object-points", "bowl=200", "--max-steps", "20",
-            "--binary", str(cordvip_binary), "--out", str(out)]  # fmt: skip
+            "--binary", str(cordvip_binary), "--out", str(out),
+            "--sim-poses", sim_poses]  # fmt: skip
     assert main(argv) == 0, capsys.readouterr().err
-    [result] = json.loads((out / "results.json").read_text())["results"]
+    document = json.loads((out / "results.json").read_text())
+    assert document["sim_poses"] == sim_poses
+    [result] = document["results"]
     assert result["trials"] == 1
     [episode] = result["episodes"]
     assert (episode["task"], episode["seed"], episode["max_steps"]) == ("pickplace", 0, 400)
@@ -468,7 +474,8 @@ def test_eval_runs_the_shipped_bundle_through_the_served_stack(edge_binary_with,
     latency = result["step_latency_ms"]
     assert latency["count"] == len(episode["step_latency_ms"]) > 0
     assert 0 < latency["p50"] <= latency["p99"]
-    assert {"pointcloud", "encoder_frames", "window_fusion", "policy", "total"} <= set(
-        result["stage_latency_ms"]
-    )
+    stages = set(result["stage_latency_ms"])
+    assert {"pointcloud", "encoder_frames", "window_fusion", "policy", "total"} <= stages
+    # With tracked poses the gateway asks the pose tracker every step after the first.
+    assert ("pose_tracker" in stages) == (sim_poses == "tracked")
     assert "| cordvip | pickplace |" in (out / "results.md").read_text()

@@ -34,6 +34,7 @@ from cordvip.sim.demos import DEFAULT_STATIC_OBJECT_POINTS, RECORD_VIA, DemoErro
 from cordvip.sim.evaluate import (
     DEFAULT_OUT,
     DEFAULT_TRIALS,
+    SIM_POSES,
     EvalError,
     EvalUsageError,
     bundle_arg,
@@ -308,6 +309,14 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         metavar="X,Y,Z",
         help=CAMERA_EYE_HELP + "; the viewpoint experiment moves it away from where the"
         " demonstrations were recorded",
+    )
+    evaluation.add_argument(
+        "--sim-poses",
+        choices=SIM_POSES,
+        default="ground-truth",
+        help="object poses: the cell's ground truth with every observation (default), or"
+        " tracked: ground truth with the first only, then the pose tracker (started with the"
+        " stack) follows the objects in the rendered depth, as on the real cell",
     )
 
 

@@ -42,6 +42,7 @@ from cordvip.sim.server import DEFAULT_REAL_TIME_FACTOR, start_server
 from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
 
 DEFAULT_TRIALS = 10
+SIM_POSES = ("ground-truth", "tracked")  # the edge agent's --sim-poses values
 DEFAULT_OUT = Path("eval-results")
 MANIFEST_FILE = "manifest.json"
 # Written beside the bundle by `cordvip-sim make-bundle`: the task it was trained on and the
@@ -70,6 +71,7 @@ CHILD_ENV_DROPPED = ("CORDVIP_METRICS_LISTEN",)
 
 SERVICES = {
     "pointcloud": "cordvip.v1.PointCloudService",
+    "pose_tracker": "cordvip.v1.PoseTrackerService",
     "encoder": "cordvip.v1.EncoderService",
     "policy": "cordvip.v1.PolicyService",
     "gateway": "cordvip.v1.Gateway",
@@ -154,6 +156,13 @@ class EvalOptions:
     # Where the cell's camera stands for every trial, in the base frame (the viewpoint
     # experiment moves it away from where the demonstrations were recorded).
     camera_eye_m: tuple[float, float, float] = DEFAULT_CAMERA_EYE_M
+    # The edge's --sim-poses: the cell's ground truth with every observation, or with the
+    # first only, the gateway's pose tracker following the objects in the rendered depth.
+    sim_poses: str = SIM_POSES[0]
+
+    @property
+    def tracks_poses(self) -> bool:
+        return self.sim_poses == "tracked"
 
     @property
     def seeds(self) -> list[int]:
@@ -239,6 +248,7 @@ def options_from_args(args: argparse.Namespace) -> EvalOptions:
         binary=resolve_binary(args.binary),
         max_steps=args.max_steps,
         camera_eye_m=args.camera_eye,
+        sim_poses=args.sim_poses,
     )
 
 
@@ -354,6 +364,7 @@ def results_markdown(
     results: Sequence[Mapping[str, Any]],
     seeds: Sequence[int],
     camera_eye_m: Sequence[float] = DEFAULT_CAMERA_EYE_M,
+    sim_poses: str = "ground-truth",
 ) -> str:
     eye = ", ".join(f"{v:g}" for v in camera_eye_m)
     camera = (
@@ -361,10 +372,16 @@ def results_markdown(
         if tuple(camera_eye_m) == DEFAULT_CAMERA_EYE_M
         else f"the camera moved to ({eye}) m, away from the demonstrations' viewpoint"
     )
+    poses = (
+        "the cell's ground-truth object poses"
+        if sim_poses == "ground-truth"
+        else "object poses tracked by the pose tracker in the rendered depth"
+    )
     return (
         "# Closed-loop evaluation\n\n"
         + markdown_table(results)
-        + f"\nSeeds {seeds[0]}..{seeds[-1]} for every method and task, {camera}. Success:"
+        + f"\nSeeds {seeds[0]}..{seeds[-1]} for every method and task, {camera}, {poses}."
+        " Success:"
         " successful trials / trials (rate), 95 % Wilson intervals in results.json. Steps:"
         " mean control steps of the successful trials. Step latency: the edge's round trip,"
         " observation sent to chunk received.\n"
@@ -441,6 +458,7 @@ def write_results(
         "binary": str(options.binary),
         "camera_eye_m": list(options.camera_eye_m),
         "camera_moved": options.camera_eye_m != DEFAULT_CAMERA_EYE_M,
+        "sim_poses": options.sim_poses,
         "methods": [
             {
                 "name": m.name,
@@ -455,7 +473,9 @@ def write_results(
     }
     written = [out / "results.json", out / "results.md"]
     written[0].write_text(json.dumps(document, indent=2) + "\n")
-    written[1].write_text(results_markdown(results, options.seeds, options.camera_eye_m))
+    written[1].write_text(
+        results_markdown(results, options.seeds, options.camera_eye_m, options.sim_poses)
+    )
     return written
 
 
@@ -585,19 +605,23 @@ class Stack:
 
 
 @contextmanager
-def served_stack(binary: Path, method: Method, log_dir: Path) -> Iterator[Stack]:
-    """The four services of `method` on free loopback ports, each SERVING; stopped on exit,
-    the gateway first."""
+def served_stack(
+    binary: Path, method: Method, log_dir: Path, track_poses: bool = False
+) -> Iterator[Stack]:
+    """The four services of `method` (five with `track_poses`: the pose tracker too) on free
+    loopback ports, each SERVING; stopped on exit, the gateway first."""
     address = {name: f"127.0.0.1:{free_loopback_port()}" for name in SERVICES}
     bundle = method.bundle.resolve()
     commands = {
         "pointcloud": [binary, "serve", "pointcloud", "--listen", address["pointcloud"]],
+        "pose_tracker": [binary, "serve", "pose-tracker", "--listen", address["pose_tracker"]],
         "encoder": [binary, "serve", "encoder", "--listen", address["encoder"], "--bundle", bundle],
         "policy": [binary, "serve", "policy", "--listen", address["policy"], "--bundle", bundle],
         "gateway": [
             binary, "serve", "gateway", "--listen", address["gateway"],
             "--pointcloud", address["pointcloud"], "--encoder", address["encoder"],
             "--policy", address["policy"],
+            *(["--pose-tracker", address["pose_tracker"]] if track_poses else []),
             *(arg for object_id, points in method.object_points
               for arg in ("--object-points", f"{object_id}={points}")),
         ],
@@ -608,9 +632,10 @@ def served_stack(binary: Path, method: Method, log_dir: Path) -> Iterator[Stack]
             log = log_dir / f"{name}.log"
             return stack.enter_context(Child(f"{method.name} {name}", commands[name], log))
 
-        # The three backends start together (each loads on its own), the gateway once they serve.
-        backends = [start(name) for name in ("pointcloud", "encoder", "policy")]
-        for name, child in zip(("pointcloud", "encoder", "policy"), backends, strict=True):
+        # The backends start together (each loads on its own), the gateway once they serve.
+        names = ["pointcloud", "encoder", "policy", *(["pose_tracker"] if track_poses else [])]
+        backends = [start(name) for name in names]
+        for name, child in zip(names, backends, strict=True):
             wait_serving(binary, child, address[name], SERVICES[name])
         gateway = start("gateway")
         wait_serving(binary, gateway, address["gateway"], SERVICES["gateway"])
@@ -671,6 +696,8 @@ def run_trial(
                "--gateway", f"http://{stack.gateway_address}", "--report", report]  # fmt: skip
     if options.max_steps is not None:
         command += ["--max-steps", str(options.max_steps)]
+    if options.tracks_poses:
+        command += ["--sim-poses", "tracked"]
     with Child(f"edge {task} seed {seed}", command, log) as edge:
         status = edge.wait(trial_timeout_s(task, options.max_steps))
     # A service that died explains a failed edge run better than the edge's own log does.
@@ -716,7 +743,7 @@ def evaluate_method(
     progress.note(f"{method.name}: starting the stack on {method.bundle}")
     results = []
     logs, reports = options.out / "logs" / method.name, options.out / "reports" / method.name
-    with served_stack(options.binary, method, logs) as stack:
+    with served_stack(options.binary, method, logs, options.tracks_poses) as stack:
         for task in method.tasks:
             episodes = []
             for seed in options.seeds:

@@ -134,8 +134,9 @@ class TrainConfig:
     freeze_encoder: bool = False
     # Keep the per-frame encoder (the PointNets: the bundle's frame_encoder graph) as loaded
     # and train window fusion + U-Net. Its features are then computed once per dataset frame
-    # instead of once per window position and step, which makes a policy step ~50x cheaper
-    # on a CPU; the authors fine-tune the whole encoder (freeze_encoder false).
+    # instead of once per window position and step, which on a 2-core CPU makes a window
+    # tens of times cheaper to train on (BENCHMARKS.md); the authors fine-tune the whole
+    # encoder (freeze_encoder false).
     freeze_frame_encoder: bool = False
     val_ratio: float = 0.02
     split_seed: int = 0
