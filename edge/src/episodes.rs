@@ -100,10 +100,7 @@ pub async fn run_sim_episodes(
         // An episode the gateway or a shutdown ended is judged as the cell
         // is now.
         let (run, verdict) = if config.record_successes_only {
-            let verdict = match ended_by_cell {
-                Some(verdict) => verdict,
-                None => judge.evaluate().await?,
-            };
+            let verdict = judge.verdict(ended_by_cell).await?;
             let run = if verdict.success {
                 finished.commit().await?
             } else {
@@ -114,11 +111,7 @@ pub async fn run_sim_episodes(
             // Committed before the verdict is asked for, so that a cell
             // that can no longer judge does not cost the episode.
             let run = finished.commit().await?;
-            let verdict = match ended_by_cell {
-                Some(verdict) => verdict,
-                None => judge.evaluate().await?,
-            };
-            (run, verdict)
+            (run, judge.verdict(ended_by_cell).await?)
         };
         let outcome = EpisodeOutcome {
             task,
@@ -222,6 +215,18 @@ impl Judge {
                     ),
                 ))
             })
+    }
+
+    /// The verdict the cell gave when it ended the episode, else the cell's
+    /// verdict now.
+    async fn verdict(
+        &mut self,
+        ended_by_cell: Option<v1::EvaluateReply>,
+    ) -> Result<v1::EvaluateReply, EdgeError> {
+        match ended_by_cell {
+            Some(verdict) => Ok(verdict),
+            None => self.evaluate().await,
+        }
     }
 
     /// Asks once per control period until the task succeeded or its step

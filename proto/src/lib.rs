@@ -6,6 +6,8 @@
 //! (`HandCloudRequest.joint_positions`) and becomes `INVALID_ARGUMENT`.
 
 pub mod convert;
+#[cfg(feature = "geometry")]
+pub mod geometry;
 
 #[allow(clippy::all, missing_docs)]
 pub mod v1 {

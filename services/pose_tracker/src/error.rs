@@ -2,6 +2,7 @@
 
 use cordvip_geometry::GeometryError;
 use cordvip_proto::convert::FieldError;
+use cordvip_proto::geometry::ObjectModelError;
 
 #[derive(Debug, thiserror::Error)]
 pub enum EngineError {
@@ -45,6 +46,15 @@ impl EngineError {
                 Self::field(format!("{field}.{name}"), reason)
             }
             error => Self::Geometry { field, error },
+        }
+    }
+}
+
+impl From<ObjectModelError> for EngineError {
+    fn from(error: ObjectModelError) -> Self {
+        match error {
+            ObjectModelError::Field(error) => error.into(),
+            ObjectModelError::Mesh { field, error } => Self::geometry(field, error),
         }
     }
 }

@@ -5,12 +5,11 @@
 use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
-use cordvip_geometry::mesh::{MeshFormat, MeshOrPoints, PointSet};
 use cordvip_geometry::scene_cloud::{CameraIntrinsics, PixelWindow};
-use cordvip_proto::convert::{FieldError, Tensor, decode_pose, encode_pose, encode_vec3};
+use cordvip_proto::convert::{FieldError, decode_pose, encode_pose, encode_vec3};
+use cordvip_proto::geometry::object_geometry;
 use cordvip_proto::v1;
 use cordvip_proto::v1::pose_tracker_service_server::PoseTrackerService;
-use nalgebra::{Point3, Vector3};
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::engine::{ExternalPose, PoseTrackerEngine};
@@ -46,59 +45,6 @@ fn required_id<'a>(field: &str, id: &'a str) -> Result<&'a str, FieldError> {
         Err(FieldError::new(field, "is empty"))
     } else {
         Ok(id)
-    }
-}
-
-fn object_geometry(field: &str, model: &v1::ObjectModel) -> Result<MeshOrPoints, EngineError> {
-    match &model.geometry {
-        None => Err(FieldError::new(format!("{field}.geometry"), "needs a mesh or points").into()),
-        Some(v1::object_model::Geometry::Mesh(mesh)) => {
-            let format = match v1::MeshFormat::try_from(mesh.format) {
-                Ok(v1::MeshFormat::Obj) => MeshFormat::Obj,
-                Ok(v1::MeshFormat::Stl) => MeshFormat::Stl,
-                Ok(v1::MeshFormat::Ply) => MeshFormat::Ply,
-                _ => {
-                    return Err(FieldError::new(
-                        format!("{field}.mesh.format"),
-                        "must be OBJ, STL or PLY",
-                    )
-                    .into());
-                }
-            };
-            let scale = if mesh.scale == 0.0 { 1.0 } else { mesh.scale };
-            if !(scale.is_finite() && scale > 0.0) {
-                return Err(FieldError::new(
-                    format!("{field}.mesh.scale"),
-                    "must be finite and > 0",
-                )
-                .into());
-            }
-            MeshOrPoints::from_bytes(
-                &mesh.data,
-                format,
-                &Vector3::new(scale, scale, scale),
-                &format!("{field}.mesh"),
-            )
-            .map_err(|e| EngineError::geometry(format!("{field}.mesh"), e))
-        }
-        Some(v1::object_model::Geometry::Points(points)) => {
-            let field = format!("{field}.points");
-            let tensor = Tensor::decode(&field, Some(points))?;
-            if tensor.shape.len() != 2 || tensor.shape[1] != 3 {
-                return Err(FieldError::new(
-                    field,
-                    format!("expected shape [N, 3], got {:?}", tensor.shape),
-                )
-                .into());
-            }
-            Ok(MeshOrPoints::Points(PointSet {
-                points: tensor
-                    .values
-                    .chunks_exact(3)
-                    .map(|p| Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
-                    .collect(),
-            }))
-        }
     }
 }
 
