@@ -68,6 +68,9 @@ pub enum BlendArg {
     Latest,
     /// ACT-style weighted average of overlapping chunks (`--average-decay`).
     Average,
+    /// Each chunk runs its executed steps to the end before the next one
+    /// is taken (the authors' runner).
+    Commit,
 }
 
 /// Configuration of the robot-edge agent.
@@ -430,6 +433,7 @@ impl EdgeConfig {
             BlendArg::Average => BlendMode::Average {
                 decay: self.average_decay,
             },
+            BlendArg::Commit => BlendMode::Commit,
         }
     }
 

@@ -27,7 +27,10 @@
 //!   Fine-Grained Bimanual Manipulation with Low-Cost Hardware", 2023),
 //!   here applied to interpolated targets rather than to whole steps
 //!   because chunks answering different observations need not share a step
-//!   grid.
+//!   grid. Or [`BlendMode::Commit`]: a chunk, once taken, runs its executed
+//!   slice to the end, and only a chunk that arrives after that is taken
+//!   next; the authors' runner, which executes all n_action_steps targets
+//!   of one inference before it infers again.
 //! - **After the last step** the schedule holds the last step's target, so
 //!   a chunk's final target is reached even when no servo tick falls
 //!   exactly on its due time.
@@ -47,6 +50,9 @@ pub enum BlendMode {
     /// Weighted average; `decay` is ACT's `m` (0: plain mean; > 0 favours
     /// older chunks, as ACT does; < 0 favours newer ones).
     Average { decay: f64 },
+    /// The running chunk to its last step; chunks arriving before that are
+    /// declined.
+    Commit,
 }
 
 /// One step to execute: when (agent seconds) and where (radians).
@@ -125,15 +131,20 @@ pub struct Insertion {
     pub accepted_steps: usize,
     /// Steps already due on arrival, dropped.
     pub late_steps: usize,
-    /// In `Latest` mode, a chunk answering an older observation than one
-    /// already received is refused whole.
+    /// In `Latest` and `Commit` mode, a chunk answering an older
+    /// observation than one already received is refused whole.
     pub stale: bool,
+    /// In `Commit` mode, the chunk arrived while the running one still had
+    /// steps to come, and was declined for it.
+    pub declined: bool,
 }
 
 impl Insertion {
-    /// Whether the chunk gave the robot something to do.
+    /// Whether the robot has something to do from this answer on: the
+    /// chunk's steps, or those of the running chunk it was declined for (an
+    /// answer that keeps the watchdog from holding the robot).
     pub fn usable(&self) -> bool {
-        self.accepted_steps > 0
+        self.accepted_steps > 0 || self.declined
     }
 }
 
@@ -201,13 +212,20 @@ impl Schedule {
         commanded: &JointVector,
     ) -> Insertion {
         let total = chunk.steps.len();
-        if self.mode == BlendMode::Latest && self.newest_seq.is_some_and(|n| chunk.answers_seq < n)
+        let refused = |stale: bool| Insertion {
+            accepted_steps: 0,
+            late_steps: 0,
+            stale,
+            declined: !stale,
+        };
+        let newest_only = matches!(self.mode, BlendMode::Latest | BlendMode::Commit);
+        if newest_only && self.newest_seq.is_some_and(|n| chunk.answers_seq < n) {
+            return refused(true);
+        }
+        if self.mode == BlendMode::Commit
+            && self.tracks.iter().any(|t| t.last_due_secs() > now_secs)
         {
-            return Insertion {
-                accepted_steps: 0,
-                late_steps: 0,
-                stale: true,
-            };
+            return refused(false);
         }
         let steps: Vec<PlannedStep> = chunk
             .steps
@@ -218,6 +236,7 @@ impl Schedule {
             accepted_steps: steps.len(),
             late_steps: total - steps.len(),
             stale: false,
+            declined: false,
         };
         if steps.is_empty() {
             return insertion;
@@ -238,7 +257,7 @@ impl Schedule {
             self.newest_seq
                 .map_or(track.answers_seq, |n| n.max(track.answers_seq)),
         );
-        if self.mode == BlendMode::Latest {
+        if newest_only {
             self.tracks.clear();
             self.resting = None;
         }
@@ -277,7 +296,7 @@ impl Schedule {
             .collect();
         match (self.mode, covering.as_slice()) {
             (_, []) => self.resting.map(|(_, target)| target),
-            (BlendMode::Latest, [.., newest]) => Some(*newest),
+            (BlendMode::Latest | BlendMode::Commit, [.., newest]) => Some(*newest),
             (BlendMode::Average { decay }, targets) => Some(weighted_mean(targets, decay)),
         }
     }
@@ -425,6 +444,28 @@ mod tests {
         let refused = schedule.insert(chunk(1, 0.4, 0.1, &[0.0; 5]), 0.35, &all(5.0));
         assert!(refused.stale && !refused.usable());
         assert!(close(joint0(schedule.target_at(0.45)), 5.0));
+    }
+
+    #[test]
+    fn commit_runs_a_chunk_to_its_end_before_it_takes_the_next() {
+        let mut schedule = Schedule::new(BlendMode::Commit);
+        // Steps due at 0.0 .. 0.3.
+        schedule.insert(chunk(1, 0.0, 0.1, &[1.0, 2.0, 3.0, 4.0]), 0.0, &all(1.0));
+        // A newer chunk while steps of chunk 1 are still to come: declined,
+        // though it answers the robot (the watchdog must not hold).
+        let declined = schedule.insert(chunk(2, 0.2, 0.1, &[9.0; 4]), 0.15, &all(2.5));
+        assert!(declined.declined && !declined.stale && declined.usable());
+        assert_eq!((declined.accepted_steps, declined.late_steps), (0, 0));
+        assert!(close(joint0(schedule.target_at(0.25)), 3.5));
+        assert!(close(joint0(schedule.target_at(0.3)), 4.0));
+        // After the last step the next chunk is taken, from where the robot
+        // was sent.
+        let taken = schedule.insert(chunk(3, 0.4, 0.1, &[6.0; 4]), 0.31, &all(4.0));
+        assert_eq!((taken.accepted_steps, taken.declined), (4, false));
+        assert!(close(joint0(schedule.target_at(0.4)), 6.0));
+        // An answer to an older observation stays refused as stale.
+        let stale = schedule.insert(chunk(2, 0.9, 0.1, &[0.0; 2]), 0.8, &all(6.0));
+        assert!(stale.stale && !stale.usable());
     }
 
     #[test]

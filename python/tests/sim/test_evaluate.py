@@ -451,19 +451,21 @@ def started_so_far(tmp_path: Path) -> list[dict]:
 # ---- the real stack -------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("sim_poses", ["ground-truth", "tracked"])
+@pytest.mark.parametrize(
+    ("sim_poses", "blend"), [("ground-truth", "latest"), ("tracked", "commit")]
+)
 def test_eval_runs_the_shipped_bundle_through_the_served_stack(
-    edge_binary_with, tmp_path, capsys, sim_poses
+    edge_binary_with, tmp_path, capsys, sim_poses, blend
 ):
-    cordvip_binary = edge_binary_with("--sim-poses")
+    cordvip_binary = edge_binary_with("commit")
     out = tmp_path / "out"
     argv = ["eval", "--bundle", f"cordvip={SHIPPED_BUNDLE}", "--task", "pickplace",
             "--trials", "1", "--seed", "0", "--object-points", "bowl=200", "--max-steps", "20",
             "--binary", str(cordvip_binary), "--out", str(out),
-            "--sim-poses", sim_poses]  # fmt: skip
+            "--sim-poses", sim_poses, "--blend", blend]  # fmt: skip
     assert main(argv) == 0, capsys.readouterr().err
     document = json.loads((out / "results.json").read_text())
-    assert document["sim_poses"] == sim_poses
+    assert (document["sim_poses"], document["blend"]) == (sim_poses, blend)
     [result] = document["results"]
     assert result["trials"] == 1
     [episode] = result["episodes"]

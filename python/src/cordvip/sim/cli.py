@@ -32,6 +32,7 @@ from cordvip.sim.cell import (
 )
 from cordvip.sim.demos import DEFAULT_STATIC_OBJECT_POINTS, RECORD_VIA, DemoError
 from cordvip.sim.evaluate import (
+    BLENDS,
     DEFAULT_OUT,
     DEFAULT_TRIALS,
     SIM_POSES,
@@ -317,6 +318,14 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         help="object poses: the cell's ground truth with every observation (default), or"
         " tracked: ground truth with the first only, then the pose tracker (started with the"
         " stack) follows the objects in the rendered depth, as on the real cell",
+    )
+    evaluation.add_argument(
+        "--blend",
+        choices=BLENDS,
+        default=BLENDS[0],
+        help="the edge agent's --blend: latest (default: the newest chunk wins on arrival),"
+        " average (temporal ensembling) or commit (each chunk runs to its end, as the authors'"
+        " runner executes all of one inference's actions)",
     )
 
 

@@ -43,6 +43,7 @@ from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
 
 DEFAULT_TRIALS = 10
 SIM_POSES = ("ground-truth", "tracked")  # the edge agent's --sim-poses values
+BLENDS = ("latest", "average", "commit")  # the edge agent's --blend values; latest its default
 DEFAULT_OUT = Path("eval-results")
 MANIFEST_FILE = "manifest.json"
 # Written beside the bundle by `cordvip-sim make-bundle`: the task it was trained on and the
@@ -159,6 +160,8 @@ class EvalOptions:
     # The edge's --sim-poses: the cell's ground truth with every observation, or with the
     # first only, the gateway's pose tracker following the objects in the rendered depth.
     sim_poses: str = SIM_POSES[0]
+    # The edge's --blend: how the chunks that answer successive observations combine.
+    blend: str = BLENDS[0]
 
     @property
     def tracks_poses(self) -> bool:
@@ -249,6 +252,7 @@ def options_from_args(args: argparse.Namespace) -> EvalOptions:
         max_steps=args.max_steps,
         camera_eye_m=args.camera_eye,
         sim_poses=args.sim_poses,
+        blend=args.blend,
     )
 
 
@@ -459,6 +463,7 @@ def write_results(
         "camera_eye_m": list(options.camera_eye_m),
         "camera_moved": options.camera_eye_m != DEFAULT_CAMERA_EYE_M,
         "sim_poses": options.sim_poses,
+        "blend": options.blend,
         "methods": [
             {
                 "name": m.name,
@@ -698,6 +703,7 @@ def run_trial(
         command += ["--max-steps", str(options.max_steps)]
     if options.tracks_poses:
         command += ["--sim-poses", "tracked"]
+    command += ["--blend", options.blend]
     with Child(f"edge {task} seed {seed}", command, log) as edge:
         status = edge.wait(trial_timeout_s(task, options.max_steps))
     # A service that died explains a failed edge run better than the edge's own log does.
