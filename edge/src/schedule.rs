@@ -373,7 +373,8 @@ mod tests {
             Insertion {
                 accepted_steps: 3,
                 late_steps: 0,
-                stale: false
+                stale: false,
+                declined: false,
             }
         );
         assert!(close(joint0(schedule.target_at(0.5)), 0.0));
