@@ -21,7 +21,7 @@ use crate::error::GatewayError;
 use crate::replicas::{Replica, ReplicaSet, request};
 use crate::session::{Session, Sessions, padded_window};
 use crate::session_queue::SessionQueue;
-use crate::step::{ModelNeeds, Pipeline, Timings, noise_seed};
+use crate::step::{ModelNeeds, Pipeline, Timings, TrackStart, noise_seed};
 
 /// The metrics' name for a whole step (its latency is the reply's
 /// `total` timing).
@@ -231,6 +231,7 @@ impl Gateway {
             .encode(
                 &observation.session_id,
                 &[(field.to_owned(), observation)],
+                &mut session.track_start,
                 &mut timings,
             )
             .await?;
@@ -281,8 +282,15 @@ impl Gateway {
             )
             .into());
         };
+        // No session keeps a start for later here: the window's newest
+        // given poses start the tracks before the call ends, so a later
+        // window of depth only is tracked from them.
+        let mut track_start = TrackStart::default();
         let frames = pipeline
-            .encode(&newest.session_id, &fields, &mut timings)
+            .encode(&newest.session_id, &fields, &mut track_start, &mut timings)
+            .await?;
+        pipeline
+            .start_pending_tracks(&newest.session_id, &mut track_start, &mut timings)
             .await?;
         let window = padded_window(frames, model.n_obs());
         let seed = noise_seed(&newest.session_id, &newest.episode_id, newest.seq);

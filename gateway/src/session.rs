@@ -7,6 +7,8 @@ use std::time::Instant;
 
 use cordvip_proto::v1;
 
+use crate::step::TrackStart;
+
 /// One encoded frame of the window.
 #[derive(Debug, Clone)]
 pub struct WindowFrame {
@@ -24,6 +26,8 @@ pub struct Session {
     /// The reply to `last_seq`, so that a client retrying the same
     /// observation gets the same chunk instead of a second step.
     pub last_reply: Option<v1::ActReply>,
+    /// Given poses the pose tracker has not started its tracks from yet.
+    pub track_start: TrackStart,
 }
 
 impl Session {
@@ -32,6 +36,7 @@ impl Session {
         self.episode_id = episode_id.to_owned();
         self.frames.clear();
         self.last_reply = None;
+        self.track_start = TrackStart::default();
     }
 
     /// Appends `frame` and returns the window of `n_obs` frames, oldest

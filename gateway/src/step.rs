@@ -153,6 +153,11 @@ impl<'a> Timings<'a> {
 }
 
 /// The stage calls of a step, over the gateway's backends.
+/// Object poses a client gave with depth, not yet handed to the pose
+/// tracker as the start of its tracks (`Pipeline::object_poses`).
+#[derive(Debug, Default)]
+pub struct TrackStart(Option<Vec<v1::ObjectPose>>);
+
 pub struct Pipeline<'a> {
     pub backends: &'a Backends,
     pub model: &'a ModelNeeds,
@@ -190,12 +195,16 @@ fn split_clouds(
 
 impl Pipeline<'_> {
     /// Object poses of each frame: given by the client, or tracked from the
-    /// frame's depth. Given poses also (re)start the tracks, so a client can
-    /// give poses once and let the tracker follow.
+    /// frame's depth. Given poses in a frame that has depth too are where
+    /// the tracks start when a later frame has depth only, so a client can
+    /// give poses once and let the tracker follow. The start waits in
+    /// `track_start` until such a frame comes: a client that gives poses
+    /// with every frame costs the tracker nothing.
     async fn object_poses(
         &self,
         session_id: &str,
         observations: &[(String, &v1::Observation)],
+        track_start: &mut TrackStart,
         timings: &mut Timings<'_>,
     ) -> Result<Vec<Vec<v1::ObjectPose>>, GatewayError> {
         let tracker = self.backends.pose_tracker.is_configured();
@@ -216,11 +225,12 @@ impl Pipeline<'_> {
                     }
                 }
                 if tracker && !observation.rgbd.is_empty() {
-                    self.start_tracks(session_id, &observation.object_poses, timings)
-                        .await?;
+                    track_start.0 = Some(observation.object_poses.clone());
                 }
                 per_frame.push(observation.object_poses.clone());
             } else if tracker && !observation.rgbd.is_empty() {
+                self.start_pending_tracks(session_id, track_start, timings)
+                    .await?;
                 per_frame.push(
                     self.track(session_id, &observation.rgbd[0], timings)
                         .await?,
@@ -235,18 +245,23 @@ impl Pipeline<'_> {
         Ok(per_frame)
     }
 
-    async fn start_tracks(
+    /// Starts the tracks `track_start` holds, if any, on the session's
+    /// pose-tracker replica.
+    pub async fn start_pending_tracks(
         &self,
         session_id: &str,
-        poses: &[v1::ObjectPose],
+        track_start: &mut TrackStart,
         timings: &mut Timings<'_>,
     ) -> Result<(), GatewayError> {
+        let Some(poses) = track_start.0.take() else {
+            return Ok(());
+        };
         let set = &self.backends.pose_tracker;
         let start = async {
             let replica = set
                 .pinned(session_id)
                 .ok_or(GatewayError::NoReplica(POSE_TRACKER))?;
-            for pose in poses {
+            for pose in &poses {
                 let message = v1::StartTrackRequest {
                     session_id: session_id.to_owned(),
                     object_id: pose.object_id.clone(),
@@ -354,6 +369,7 @@ impl Pipeline<'_> {
         &self,
         session_id: &str,
         observations: &[(String, &v1::Observation)],
+        track_start: &mut TrackStart,
         timings: &mut Timings<'_>,
     ) -> Result<Vec<WindowFrame>, GatewayError> {
         let frames = observations.len();
@@ -366,7 +382,8 @@ impl Pipeline<'_> {
             joints.extend(q.iter().map(|&v| v as f32));
         }
         let poses = if self.model.needs_poses() {
-            self.object_poses(session_id, observations, timings).await?
+            self.object_poses(session_id, observations, track_start, timings)
+                .await?
         } else {
             vec![Vec::new(); frames]
         };

@@ -19,6 +19,7 @@ mod gateway_bad_input;
 mod gateway_balancing;
 mod gateway_late_replica;
 mod gateway_model_agreement;
+mod gateway_pose_track_start;
 mod gateway_replica_restart;
 mod gateway_session_queue;
 mod gateway_session_stream;
