@@ -54,10 +54,14 @@ fn ur_rtde_drives_the_fake_controller() {
     );
     let commanded = numbers("commanded_q");
     let targets = fake.servo_targets();
+    // The fake logs the target its control tick reads; a loaded machine
+    // ticks less often and later targets overwrite earlier ones in the
+    // registers (as on a robot), so the count varies; the path may not.
+    eprintln!("{} control ticks servoed", targets.len());
+    assert!(!targets.is_empty(), "no servoJ target reached the fake");
     assert!(
-        targets.len() >= 200,
-        "{} servoJ targets reached the fake",
-        targets.len()
+        targets.windows(2).all(|w| w[1][0] >= w[0][0]),
+        "shoulder_pan targets went back along a forward path"
     );
     let last = targets.last().unwrap();
     for joint in 0..6 {
