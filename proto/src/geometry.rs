@@ -4,9 +4,10 @@
 
 use cordvip_geometry::GeometryError;
 use cordvip_geometry::mesh::{MeshFormat, MeshOrPoints, PointSet};
+use cordvip_geometry::scene_cloud::{CameraDepth, CameraIntrinsics, OwnedDepth};
 use nalgebra::{Point3, Vector3};
 
-use crate::convert::{FieldError, Tensor};
+use crate::convert::{FieldError, Tensor, decode_pose};
 use crate::v1;
 
 /// Why an `ObjectModel` cannot be used.
@@ -81,6 +82,104 @@ pub fn object_geometry(
     }
 }
 
+/// The depth image of `frame` with its camera: intrinsics present and
+/// valid, the image the intrinsics' size, as many bytes as its encoding
+/// needs (little-endian), and a uint16 unit.
+pub fn camera_depth(field: &str, frame: &v1::RgbdFrame) -> Result<CameraDepth, FieldError> {
+    let k = frame
+        .intrinsics
+        .as_ref()
+        .ok_or_else(|| FieldError::new(format!("{field}.intrinsics"), "is required"))?;
+    let intrinsics = CameraIntrinsics {
+        width: k.width,
+        height: k.height,
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+    };
+    intrinsics.validate().map_err(|error| match error {
+        // The geometry names the value `intrinsics.fx`.
+        GeometryError::InvalidParameter { name, reason } => {
+            FieldError::new(format!("{field}.{name}"), reason)
+        }
+        error => FieldError::new(format!("{field}.intrinsics"), error.to_string()),
+    })?;
+    let camera_in_base = decode_pose(
+        &format!("{field}.camera_in_base"),
+        frame.camera_in_base.as_ref(),
+    )?;
+    let depth = frame
+        .depth
+        .as_ref()
+        .ok_or_else(|| FieldError::new(format!("{field}.depth"), "is required"))?;
+    if depth.width != intrinsics.width || depth.height != intrinsics.height {
+        return Err(FieldError::new(
+            format!("{field}.depth"),
+            format!(
+                "is {}x{} but the intrinsics are for {}x{}",
+                depth.width, depth.height, intrinsics.width, intrinsics.height
+            ),
+        ));
+    }
+    let needs_bytes = |per_pixel: usize, name: &str| {
+        let expected = intrinsics.pixel_count() * per_pixel;
+        if depth.data.len() == expected {
+            Ok(())
+        } else {
+            Err(FieldError::new(
+                format!("{field}.depth.data"),
+                format!(
+                    "{name} depth of {}x{} pixels needs {expected} bytes, got {}",
+                    depth.width,
+                    depth.height,
+                    depth.data.len()
+                ),
+            ))
+        }
+    };
+    let samples = match v1::DepthEncoding::try_from(depth.encoding) {
+        Ok(v1::DepthEncoding::Uint16) => {
+            needs_bytes(2, "uint16")?;
+            if !(depth.uint16_unit_m.is_finite() && depth.uint16_unit_m > 0.0) {
+                return Err(FieldError::new(
+                    format!("{field}.depth.uint16_unit_m"),
+                    "must be > 0 for uint16 depth (0.001 for millimetres)",
+                ));
+            }
+            OwnedDepth::Uint16 {
+                data: depth
+                    .data
+                    .chunks_exact(2)
+                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                    .collect(),
+                unit_m: depth.uint16_unit_m,
+            }
+        }
+        Ok(v1::DepthEncoding::Float32M) => {
+            needs_bytes(4, "float32")?;
+            OwnedDepth::Float32M(
+                depth
+                    .data
+                    .chunks_exact(4)
+                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                    .collect(),
+            )
+        }
+        _ => {
+            return Err(FieldError::new(
+                format!("{field}.depth.encoding"),
+                format!("must be UINT16 or FLOAT32_M, got {}", depth.encoding),
+            ));
+        }
+    };
+    Ok(CameraDepth {
+        intrinsics,
+        camera_in_base,
+        depth: samples,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -101,6 +200,93 @@ mod tests {
             ObjectModelError::Field(e) => e.field,
             ObjectModelError::Mesh { field, .. } => field,
         }
+    }
+
+    fn depth_frame(encoding: v1::DepthEncoding, data: Vec<u8>) -> v1::RgbdFrame {
+        v1::RgbdFrame {
+            intrinsics: Some(v1::CameraIntrinsics {
+                width: 2,
+                height: 1,
+                fx: 100.0,
+                fy: 100.0,
+                cx: 1.0,
+                cy: 0.5,
+            }),
+            camera_in_base: Some(crate::convert::encode_pose(&nalgebra::Isometry3::identity())),
+            depth: Some(v1::DepthImage {
+                encoding: encoding as i32,
+                width: 2,
+                height: 1,
+                data,
+                uint16_unit_m: 0.001,
+            }),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn depth_samples_decode_little_endian_in_pixel_order() {
+        let frame = depth_frame(
+            v1::DepthEncoding::Uint16,
+            [500u16, 1200]
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect(),
+        );
+        let camera = camera_depth("f", &frame).unwrap();
+        let OwnedDepth::Uint16 { data, unit_m } = &camera.depth else {
+            panic!("uint16 depth came back as {:?}", camera.depth);
+        };
+        assert_eq!((data.as_slice(), *unit_m), ([500, 1200].as_slice(), 0.001));
+        assert_eq!(camera.depth.pixels().depth_m(1), Some(1.2));
+
+        let frame = depth_frame(
+            v1::DepthEncoding::Float32M,
+            [0.75f32, f32::NAN]
+                .iter()
+                .flat_map(|v| v.to_le_bytes())
+                .collect(),
+        );
+        let camera = camera_depth("f", &frame).unwrap();
+        assert_eq!(camera.depth.pixels().depth_m(0), Some(0.75));
+        assert_eq!(camera.depth.pixels().depth_m(1), None);
+        assert_eq!(camera.intrinsics.width, 2);
+    }
+
+    #[test]
+    fn bad_depth_frames_name_the_field() {
+        let good = || depth_frame(v1::DepthEncoding::Uint16, vec![0; 4]);
+        let edit = |change: &dyn Fn(&mut v1::RgbdFrame)| {
+            let mut frame = good();
+            change(&mut frame);
+            frame
+        };
+        let cases: [(v1::RgbdFrame, &str); 8] = [
+            (edit(&|f| f.intrinsics = None), "f.intrinsics"),
+            (
+                edit(&|f| f.intrinsics.as_mut().unwrap().fy = -1.0),
+                "f.intrinsics.fy",
+            ),
+            (edit(&|f| f.camera_in_base = None), "f.camera_in_base"),
+            (edit(&|f| f.depth = None), "f.depth"),
+            (edit(&|f| f.depth.as_mut().unwrap().height = 2), "f.depth"),
+            (
+                edit(&|f| f.depth.as_mut().unwrap().data.push(0)),
+                "f.depth.data",
+            ),
+            (
+                edit(&|f| f.depth.as_mut().unwrap().uint16_unit_m = f64::NAN),
+                "f.depth.uint16_unit_m",
+            ),
+            (
+                edit(&|f| f.depth.as_mut().unwrap().encoding = 0),
+                "f.depth.encoding",
+            ),
+        ];
+        for (frame, field) in cases {
+            assert_eq!(camera_depth("f", &frame).unwrap_err().field, field);
+        }
+        assert!(camera_depth("f", &good()).is_ok());
     }
 
     #[test]

@@ -10,9 +10,10 @@ use cordvip_geometry::Point;
 use cordvip_geometry::contact_map::{self, ContactParameters};
 use cordvip_geometry::mesh::MeshOrPoints;
 use cordvip_geometry::object_cloud::ObjectModel;
+use cordvip_geometry::scene_cloud::{CameraDepth, OwnedDepth};
 use cordvip_geometry::scene_cloud::{CameraIntrinsics, WorkspaceBox};
 use cordvip_pointcloud::RobotArgs;
-use cordvip_pointcloud::engine::{self, DepthFrame, OwnedDepth};
+use cordvip_pointcloud::engine;
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
 use serde_json::json;
 
@@ -393,7 +394,7 @@ fn scene(args: SceneArgs) -> Result<()> {
     if let Some(max) = &args.crop_max {
         crop.max_m = [max[0], max[1], max[2]];
     }
-    let frame = DepthFrame {
+    let frame = CameraDepth {
         intrinsics,
         camera_in_base: *camera_in_base,
         depth: pixels,

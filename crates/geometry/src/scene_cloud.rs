@@ -118,6 +118,35 @@ impl DepthPixels<'_> {
     }
 }
 
+/// Depth samples owned by their frame (decoded from the wire): what a
+/// [`DepthPixels`] borrows.
+#[derive(Debug, Clone)]
+pub enum OwnedDepth {
+    Uint16 { data: Vec<u16>, unit_m: f64 },
+    Float32M(Vec<f32>),
+}
+
+impl OwnedDepth {
+    pub fn pixels(&self) -> DepthPixels<'_> {
+        match self {
+            Self::Uint16 { data, unit_m } => DepthPixels::Uint16 {
+                data,
+                unit_m: *unit_m,
+            },
+            Self::Float32M(data) => DepthPixels::Float32M(data),
+        }
+    }
+}
+
+/// One depth frame with what lifts it into the base frame: the camera's
+/// intrinsics and its pose.
+#[derive(Debug, Clone)]
+pub struct CameraDepth {
+    pub intrinsics: CameraIntrinsics,
+    pub camera_in_base: Isometry3<f64>,
+    pub depth: OwnedDepth,
+}
+
 /// An axis-aligned crop box in the base frame, metres, bounds inclusive.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WorkspaceBox {

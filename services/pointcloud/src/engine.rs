@@ -12,7 +12,7 @@ use cordvip_geometry::mesh::MeshOrPoints;
 use cordvip_geometry::normals::estimate_normals;
 use cordvip_geometry::object_cloud::{ModelCloud, ObjectModel};
 use cordvip_geometry::robot_description::{GeometrySource, LoadOptions, RobotModel};
-use cordvip_geometry::scene_cloud::{self, CameraIntrinsics, DepthPixels, WorkspaceBox};
+use cordvip_geometry::scene_cloud::{self, CameraDepth, WorkspaceBox};
 use cordvip_telemetry::{Metrics, StageTimer};
 use nalgebra::{Isometry3, Vector3};
 
@@ -81,32 +81,6 @@ pub struct ObjectClouds {
     /// T x M surface normals (the model's own).
     pub normals: Vec<Point>,
     pub object_points: Vec<usize>,
-}
-
-/// A depth frame with what lifts it into the base frame.
-#[derive(Debug, Clone)]
-pub struct DepthFrame {
-    pub intrinsics: CameraIntrinsics,
-    pub camera_in_base: Isometry3<f64>,
-    pub depth: OwnedDepth,
-}
-
-#[derive(Debug, Clone)]
-pub enum OwnedDepth {
-    Uint16 { data: Vec<u16>, unit_m: f64 },
-    Float32M(Vec<f32>),
-}
-
-impl OwnedDepth {
-    fn pixels(&self) -> DepthPixels<'_> {
-        match self {
-            Self::Uint16 { data, unit_m } => DepthPixels::Uint16 {
-                data,
-                unit_m: *unit_m,
-            },
-            Self::Float32M(data) => DepthPixels::Float32M(data),
-        }
-    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -472,7 +446,7 @@ impl PointCloudEngine {
     /// the service default.
     pub fn scene_clouds(
         &self,
-        frames: &[DepthFrame],
+        frames: &[CameraDepth],
         crop: &WorkspaceBox,
         num_points: usize,
     ) -> Result<SceneClouds, EngineError> {
@@ -623,7 +597,7 @@ pub fn contact_maps(
 
 /// Scene clouds of T depth frames, `num_points` each.
 pub fn scene_clouds(
-    frames: &[DepthFrame],
+    frames: &[CameraDepth],
     crop: &WorkspaceBox,
     num_points: usize,
 ) -> Result<SceneClouds, EngineError> {

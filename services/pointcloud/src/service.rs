@@ -7,17 +7,17 @@ use std::sync::Arc;
 use cordvip_geometry::Point;
 use cordvip_geometry::contact_map::ContactParameters;
 use cordvip_geometry::hand_cloud::SamplingMode;
-use cordvip_geometry::scene_cloud::{CameraIntrinsics, WorkspaceBox};
+use cordvip_geometry::scene_cloud::WorkspaceBox;
 use cordvip_proto::JOINT_COUNT;
 use cordvip_proto::convert::{
     FieldError, Tensor, decode_pose, decode_vec3, encode_f32, encode_vec3,
 };
-use cordvip_proto::geometry::object_geometry;
+use cordvip_proto::geometry::{camera_depth, object_geometry};
 use cordvip_proto::v1;
 use cordvip_proto::v1::point_cloud_service_server::PointCloudService;
 use tonic::{Request, Response, Status};
 
-use crate::engine::{DepthFrame, ObjectTrack, OwnedDepth, PointCloudEngine};
+use crate::engine::{ObjectTrack, PointCloudEngine};
 use crate::error::EngineError;
 
 pub struct PointCloudRpc {
@@ -137,97 +137,6 @@ fn contact_parameters(
         ));
     }
     Ok(parameters)
-}
-
-fn depth_frame(field: &str, frame: &v1::RgbdFrame) -> Result<DepthFrame, FieldError> {
-    let k = frame
-        .intrinsics
-        .as_ref()
-        .ok_or_else(|| FieldError::new(format!("{field}.intrinsics"), "is required"))?;
-    let intrinsics = CameraIntrinsics {
-        width: k.width,
-        height: k.height,
-        fx: k.fx,
-        fy: k.fy,
-        cx: k.cx,
-        cy: k.cy,
-    };
-    let camera_in_base = decode_pose(
-        &format!("{field}.camera_in_base"),
-        frame.camera_in_base.as_ref(),
-    )?;
-    let depth = frame
-        .depth
-        .as_ref()
-        .ok_or_else(|| FieldError::new(format!("{field}.depth"), "is required"))?;
-    if depth.width != k.width || depth.height != k.height {
-        return Err(FieldError::new(
-            format!("{field}.depth"),
-            format!(
-                "is {}x{} but the intrinsics are for {}x{}",
-                depth.width, depth.height, k.width, k.height
-            ),
-        ));
-    }
-    let pixels = depth.width as usize * depth.height as usize;
-    let depth = match v1::DepthEncoding::try_from(depth.encoding) {
-        Ok(v1::DepthEncoding::Uint16) => {
-            if depth.data.len() != pixels * 2 {
-                return Err(FieldError::new(
-                    format!("{field}.depth.data"),
-                    format!(
-                        "uint16 depth of {pixels} pixels needs {} bytes, got {}",
-                        pixels * 2,
-                        depth.data.len()
-                    ),
-                ));
-            }
-            if !(depth.uint16_unit_m.is_finite() && depth.uint16_unit_m > 0.0) {
-                return Err(FieldError::new(
-                    format!("{field}.depth.uint16_unit_m"),
-                    "must be > 0 for uint16 depth (0.001 for millimetres)",
-                ));
-            }
-            OwnedDepth::Uint16 {
-                data: depth
-                    .data
-                    .chunks_exact(2)
-                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                    .collect(),
-                unit_m: depth.uint16_unit_m,
-            }
-        }
-        Ok(v1::DepthEncoding::Float32M) => {
-            if depth.data.len() != pixels * 4 {
-                return Err(FieldError::new(
-                    format!("{field}.depth.data"),
-                    format!(
-                        "float32 depth of {pixels} pixels needs {} bytes, got {}",
-                        pixels * 4,
-                        depth.data.len()
-                    ),
-                ));
-            }
-            OwnedDepth::Float32M(
-                depth
-                    .data
-                    .chunks_exact(4)
-                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                    .collect(),
-            )
-        }
-        _ => {
-            return Err(FieldError::new(
-                format!("{field}.depth.encoding"),
-                "must be UINT16 or FLOAT32_M",
-            ));
-        }
-    };
-    Ok(DepthFrame {
-        intrinsics,
-        camera_in_base,
-        depth,
-    })
 }
 
 #[tonic::async_trait]
@@ -368,7 +277,7 @@ impl PointCloudService for PointCloudRpc {
             .frames
             .iter()
             .enumerate()
-            .map(|(i, f)| depth_frame(&format!("SceneCloudRequest.frames[{i}]"), f))
+            .map(|(i, f)| camera_depth(&format!("SceneCloudRequest.frames[{i}]"), f))
             .collect::<Result<Vec<_>, _>>()?;
         let crop = match &request.crop {
             None => WorkspaceBox::default(),

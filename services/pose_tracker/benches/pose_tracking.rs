@@ -18,13 +18,14 @@ use std::time::Instant;
 
 use clap::Parser;
 use cordvip_geometry::object_cloud::ObjectModel;
+use cordvip_geometry::scene_cloud::{CameraDepth, OwnedDepth};
 use cordvip_pose_tracker::PoseTrackerConfig;
 use cordvip_pose_tracker::testing::{
     INTRINSICS, camera_in_base, hand_in_front, hand_sweep_across_m, l_block, l_block_scene,
     pick_and_turn, pose_error, render_depth, test_time, to_noisy_millimetres,
 };
 use cordvip_pose_tracker::tracker::{
-    DepthFrame, OwnedDepth, Track, TrackStatus, TrackedModel, TrackerSettings,
+    DepthFrame, Track, TrackStatus, TrackedModel, TrackerSettings,
 };
 use cordvip_telemetry::percentile;
 use nalgebra::Isometry3;
@@ -66,11 +67,13 @@ fn sequence(name: &'static str, count: usize, with_hand: bool) -> Sequence {
         };
         let depth = render_depth(&l_block_scene(&pose, hands), &INTRINSICS, &camera);
         frames.push(DepthFrame {
-            intrinsics: INTRINSICS,
-            camera_in_base: camera,
-            depth: OwnedDepth::Uint16 {
-                data: to_noisy_millimetres(&depth, NOISE_SIGMA_M, i as u64),
-                unit_m: 0.001,
+            camera: CameraDepth {
+                intrinsics: INTRINSICS,
+                camera_in_base: camera,
+                depth: OwnedDepth::Uint16 {
+                    data: to_noisy_millimetres(&depth, NOISE_SIGMA_M, i as u64),
+                    unit_m: 0.001,
+                },
             },
             capture_time: test_time(s),
         });

@@ -5,16 +5,16 @@
 use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
-use cordvip_geometry::scene_cloud::{CameraIntrinsics, PixelWindow};
+use cordvip_geometry::scene_cloud::PixelWindow;
 use cordvip_proto::convert::{FieldError, decode_pose, encode_pose, encode_vec3};
-use cordvip_proto::geometry::object_geometry;
+use cordvip_proto::geometry::{camera_depth, object_geometry};
 use cordvip_proto::v1;
 use cordvip_proto::v1::pose_tracker_service_server::PoseTrackerService;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::engine::{ExternalPose, PoseTrackerEngine};
 use crate::error::EngineError;
-use crate::tracker::{DepthFrame, OwnedDepth, PoseEstimate, TrackStatus};
+use crate::tracker::{DepthFrame, PoseEstimate, TrackStatus};
 
 pub struct PoseTrackerRpc {
     engine: Arc<PoseTrackerEngine>,
@@ -74,110 +74,14 @@ fn encode_time(time: SystemTime) -> Option<prost_types::Timestamp> {
     })
 }
 
-fn intrinsics(
-    field: &str,
-    k: Option<&v1::CameraIntrinsics>,
-) -> Result<CameraIntrinsics, EngineError> {
-    let k = k.ok_or_else(|| FieldError::new(field, "is required"))?;
-    let intrinsics = CameraIntrinsics {
-        width: k.width,
-        height: k.height,
-        fx: k.fx,
-        fy: k.fy,
-        cx: k.cx,
-        cy: k.cy,
-    };
-    // The geometry names the bad value `intrinsics.fx`; the field path
-    // already ends in `.intrinsics`.
-    let parent = field.strip_suffix(".intrinsics").unwrap_or(field);
-    intrinsics
-        .validate()
-        .map_err(|e| EngineError::geometry(parent, e))?;
-    Ok(intrinsics)
-}
-
 fn depth_frame(field: &str, frame: &v1::RgbdFrame) -> Result<DepthFrame, EngineError> {
-    let intrinsics = intrinsics(&format!("{field}.intrinsics"), frame.intrinsics.as_ref())?;
-    let camera_in_base = decode_pose(
-        &format!("{field}.camera_in_base"),
-        frame.camera_in_base.as_ref(),
-    )?;
+    let camera = camera_depth(field, frame)?;
     let capture_time = decode_time(
         &format!("{field}.capture_time"),
         frame.capture_time.as_ref(),
     )?;
-    let depth = frame
-        .depth
-        .as_ref()
-        .ok_or_else(|| FieldError::new(format!("{field}.depth"), "is required"))?;
-    if depth.width != intrinsics.width || depth.height != intrinsics.height {
-        return Err(FieldError::new(
-            format!("{field}.depth"),
-            format!(
-                "is {}x{} but the intrinsics are for {}x{}",
-                depth.width, depth.height, intrinsics.width, intrinsics.height
-            ),
-        )
-        .into());
-    }
-    let pixels = intrinsics.pixel_count();
-    let needs_bytes = |per_pixel: usize, name: &str| {
-        let expected = pixels * per_pixel;
-        if depth.data.len() == expected {
-            Ok(())
-        } else {
-            Err(FieldError::new(
-                format!("{field}.depth.data"),
-                format!(
-                    "{name} depth of {}x{} pixels needs {expected} bytes, got {}",
-                    depth.width,
-                    depth.height,
-                    depth.data.len()
-                ),
-            ))
-        }
-    };
-    let samples = match v1::DepthEncoding::try_from(depth.encoding) {
-        Ok(v1::DepthEncoding::Uint16) => {
-            needs_bytes(2, "uint16")?;
-            if !(depth.uint16_unit_m.is_finite() && depth.uint16_unit_m > 0.0) {
-                return Err(FieldError::new(
-                    format!("{field}.depth.uint16_unit_m"),
-                    "must be > 0 for uint16 depth (0.001 for millimetres)",
-                )
-                .into());
-            }
-            OwnedDepth::Uint16 {
-                data: depth
-                    .data
-                    .chunks_exact(2)
-                    .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                    .collect(),
-                unit_m: depth.uint16_unit_m,
-            }
-        }
-        Ok(v1::DepthEncoding::Float32M) => {
-            needs_bytes(4, "float32")?;
-            OwnedDepth::Float32M(
-                depth
-                    .data
-                    .chunks_exact(4)
-                    .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                    .collect(),
-            )
-        }
-        _ => {
-            return Err(FieldError::new(
-                format!("{field}.depth.encoding"),
-                format!("must be UINT16 or FLOAT32_M, got {}", depth.encoding),
-            )
-            .into());
-        }
-    };
     Ok(DepthFrame {
-        intrinsics,
-        camera_in_base,
-        depth: samples,
+        camera,
         capture_time,
     })
 }

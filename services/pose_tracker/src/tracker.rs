@@ -11,7 +11,7 @@ use cordvip_geometry::point_to_plane_icp::{
     see_through_share,
 };
 use cordvip_geometry::scene_cloud::{
-    CameraIntrinsics, DepthPixels, PixelWindow, WorkspaceBox, depth_to_points_in_window,
+    CameraDepth, PixelWindow, WorkspaceBox, depth_to_points_in_window,
 };
 use cordvip_geometry::{GeometryError, Point};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
@@ -143,32 +143,11 @@ impl TrackedModel {
     }
 }
 
-/// One depth frame with what lifts it into the base frame.
+/// One depth frame and when it was captured.
 #[derive(Debug, Clone)]
 pub struct DepthFrame {
-    pub intrinsics: CameraIntrinsics,
-    pub camera_in_base: Isometry3<f64>,
-    pub depth: OwnedDepth,
+    pub camera: CameraDepth,
     pub capture_time: SystemTime,
-}
-
-/// Depth samples as decoded from the wire.
-#[derive(Debug, Clone)]
-pub enum OwnedDepth {
-    Uint16 { data: Vec<u16>, unit_m: f64 },
-    Float32M(Vec<f32>),
-}
-
-impl OwnedDepth {
-    pub fn pixels(&self) -> DepthPixels<'_> {
-        match self {
-            OwnedDepth::Uint16 { data, unit_m } => DepthPixels::Uint16 {
-                data,
-                unit_m: *unit_m,
-            },
-            OwnedDepth::Float32M(data) => DepthPixels::Float32M(data),
-        }
-    }
 }
 
 /// What a reply says about one pose.
@@ -303,8 +282,9 @@ impl Track {
             window.as_ref(),
             settings.max_scene_points,
         )?;
-        let camera_in_model = predicted
-            .inverse_transform_point(&Point3::from(frame.camera_in_base.translation.vector));
+        let camera_in_model = predicted.inverse_transform_point(&Point3::from(
+            frame.camera.camera_in_base.translation.vector,
+        ));
         let visible = VisibleModel::facing(
             &self.model.cloud,
             &camera_in_model,
@@ -339,9 +319,9 @@ impl Track {
         let seen_through = see_through_share(
             &visible,
             &refined.object_in_base,
-            frame.depth.pixels(),
-            &frame.intrinsics,
-            &frame.camera_in_base,
+            frame.camera.depth.pixels(),
+            &frame.camera.intrinsics,
+            &frame.camera.camera_in_base,
             SEE_THROUGH_TOLERANCE_M,
         );
         if !good_fit || seen_through.is_none_or(|share| share > settings.max_see_through) {
@@ -452,9 +432,12 @@ fn crop_scene(
     max_points: usize,
 ) -> Result<Vec<Point>, GeometryError> {
     let centre = Point3::from(object_in_base.translation.vector);
-    let Some(window) =
-        PixelWindow::around_sphere(&frame.intrinsics, &frame.camera_in_base, &centre, radius_m)
-    else {
+    let Some(window) = PixelWindow::around_sphere(
+        &frame.camera.intrinsics,
+        &frame.camera.camera_in_base,
+        &centre,
+        radius_m,
+    ) else {
         return Ok(Vec::new());
     };
     let window = match restrict {
@@ -470,9 +453,9 @@ fn crop_scene(
         max_m: (centre.coords + Vector3::repeat(radius_m)).into(),
     };
     let boxed = depth_to_points_in_window(
-        frame.depth.pixels(),
-        &frame.intrinsics,
-        &frame.camera_in_base,
+        frame.camera.depth.pixels(),
+        &frame.camera.intrinsics,
+        &frame.camera.camera_in_base,
         &bounds,
         &window,
     )?;
