@@ -7,6 +7,7 @@ cordvip-sim render --task flipcup --seed 0 --out look   # look-rgb.png, look-dep
 cordvip-sim make-bundle --task pickplace --demos 40 --out DIR [--preset small] [--steps 1000]
 cordvip-sim eval --bundle NAME=DIR [--bundle ...] [--task pickplace] [--trials 10] [--seed 0]
                  [--out eval-results] [--object-points bowl=200]
+cordvip-sim track-check [--task pickplace] [--trials 5] [--seed 100] [--out track-check]
 """
 
 from __future__ import annotations
@@ -41,12 +42,16 @@ from cordvip.sim.evaluate import (
     bundle_arg,
     object_points_arg,
     options_from_args,
+    resolve_binary,
     run_evaluation,
 )
 from cordvip.sim.expert import ArmInverseKinematics, ScriptedExpert, observe, run_episode
 from cordvip.sim.expert_gateway import start_expert_gateway
 from cordvip.sim.server import DEFAULT_LISTEN, DEFAULT_REAL_TIME_FACTOR, start_server
 from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
+from cordvip.sim.track_check import RESULTS_FILE as TRACK_RESULTS_FILE
+from cordvip.sim.track_check import markdown_table as track_markdown
+from cordvip.sim.track_check import run_track_check
 from cordvip.train.config import METHODS, PRESETS
 from cordvip.train.dataset.zarr_store import DatasetError
 from cordvip.v1 import sim_pb2, sim_pb2_grpc
@@ -157,6 +162,32 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--frames", type=int, default=50, help="renders timed per kind (default 50)")
     add_make_bundle_parser(commands)
     add_eval_parser(commands)
+
+    check = commands.add_parser(
+        "track-check",
+        help="the pose tracker on the cell's rendered depth along expert episodes, against"
+        " ground truth; prints a table, writes track-check.json",
+    )
+    check.add_argument("--task", choices=sorted(TASKS), default="pickplace")
+    check.add_argument(
+        "--trials", type=positive_int, default=5, help="episodes, one seed each (default 5)"
+    )
+    check.add_argument("--seed", type=int, default=100, help="first seed (default 100)")
+    check.add_argument(
+        "--out", type=Path, default=Path("track-check"), help="results folder (default track-check)"
+    )
+    check.add_argument(
+        "--camera-eye",
+        type=camera_eye,
+        default=DEFAULT_CAMERA_EYE_M,
+        metavar="X,Y,Z",
+        help=CAMERA_EYE_HELP,
+    )
+    check.add_argument(
+        "--binary",
+        type=Path,
+        help="the cordvip binary (default: target/release/cordvip, else target/debug/cordvip)",
+    )
     return parser
 
 
@@ -547,6 +578,27 @@ def evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def track_check(args: argparse.Namespace) -> int:
+    try:
+        rows = run_track_check(
+            resolve_binary(args.binary),
+            args.task,
+            range(args.seed, args.seed + args.trials),
+            args.camera_eye,
+            args.out,
+            log=lambda line: print(line, flush=True),
+        )
+    except EvalUsageError as err:
+        print(f"cordvip-sim track-check: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except (EvalError, grpc.RpcError) as err:
+        print(f"cordvip-sim track-check: {err}", file=sys.stderr)
+        return 1
+    print(track_markdown(rows))
+    print(f"wrote {args.out / TRACK_RESULTS_FILE}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
@@ -558,6 +610,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "render": render,
         "bench": bench,
         "eval": evaluate,
+        "track-check": track_check,
     }
     return commands[args.command](args)
 
