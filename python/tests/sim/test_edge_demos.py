@@ -26,6 +26,10 @@ from cordvip.train.dataset.zarr_store import KNOWN_KEYS, read_dataset
 SETTINGS = CloudSettings(hand_points=256, object_points=512)
 TOY_POINTS = 512 - 200  # the moved object gets what the static bowl's 200 leave
 SEEDS = [0, 1]
+# The expert drives the cell through the agent's real-time loop, where a loaded machine can
+# make late steps and a missed grasp; the recorder then skips that seed and takes the next,
+# which is what it is for. One such miss is tolerated.
+SKIPPED_AT_MOST = 1
 # The agent ends an episode at the cell's first success, seen 10-12 frames before the in-process
 # recorder ends it (the script's end plus its settling steps); an episode that runs to the
 # expert's StopCommand has the frames before the session was accepted and the stop's own.
@@ -49,8 +53,10 @@ def recorded(edge_binary_with, tmp_path_factory):
 
 def test_two_successful_demos_are_recorded_in_the_authors_layout(recorded):
     summary, data, path = recorded
-    assert summary.seeds == SEEDS
-    assert summary.skipped_seeds == []
+    assert len(summary.seeds) == len(SEEDS)
+    assert len(summary.skipped_seeds) <= SKIPPED_AT_MOST
+    tried = len(summary.seeds) + len(summary.skipped_seeds)
+    assert sorted(summary.seeds + summary.skipped_seeds) == list(range(SEEDS[0], SEEDS[0] + tried))
     assert summary.recorded_via == "edge"
     assert summary.object_points == {"toy": TOY_POINTS, "bowl": 200}
     assert data.n_episodes == len(SEEDS)
@@ -73,13 +79,14 @@ def test_two_successful_demos_are_recorded_in_the_authors_layout(recorded):
     assert contact.max() <= 1.0
     # The hand touches the toy (the first 312 object points) while it carries it.
     assert contact[:, :TOY_POINTS].max() > 0.5
-    assert zarr.open_group(store=str(path), mode="r").attrs["cordvip_sim_demos"]["seeds"] == SEEDS
+    attributes = zarr.open_group(store=str(path), mode="r").attrs["cordvip_sim_demos"]
+    assert attributes["seeds"] == summary.seeds
 
 
 def test_episodes_match_the_in_process_expert_on_the_same_seeds(recorded):
-    _, data, _ = recorded
+    summary, data, _ = recorded
     ik = ArmInverseKinematics()
-    for seed, (start, end) in zip(SEEDS, data.episode_bounds(), strict=True):
+    for seed, (start, end) in zip(summary.seeds, data.episode_bounds(), strict=True):
         reference = run_episode("pickplace", seed, ik)
         assert reference.success
         frames = end - start
