@@ -163,6 +163,11 @@ services:
       CORDVIP_EDGE_EPISODES: ${CORDVIP_EDGE_EPISODES:-20}
       # Empty: each task's own step budget (the paper's).
       CORDVIP_EDGE_MAX_STEPS: ${CORDVIP_EDGE_MAX_STEPS:-}
+      # ground-truth: the cell's object poses with every observation;
+      # tracked: with the first only, then the pose tracker follows the
+      # objects in the rendered depth (it loses a carried object today:
+      # BENCHMARKS.md).
+      CORDVIP_EDGE_SIM_POSES: ${CORDVIP_EDGE_SIM_POSES:-ground-truth}
       # The first steps through a cold stack take longer than a period.
       CORDVIP_EDGE_CONNECT_TIMEOUT_MS: "10000"
     depends_on:

@@ -58,8 +58,9 @@ class Call:
 
 
 # Each step's calls in the gateway's order (gateway/src/step.rs), each
-# entry the calls of which one must be in the trace: StartTrack while the
-# edge agent sends poses, Track once it sends only depth.
+# entry the calls of which one must be in the trace: StartTrack on the first
+# step of depth alone after the edge agent gave poses, Track on every step
+# of depth alone (a step with given poses calls the tracker not at all).
 STEP_CALLS: tuple[tuple[Call, ...], ...] = (
     (
         Call("pose-tracker", "pose_tracker", "pose_tracker_start", "StartTrack"),

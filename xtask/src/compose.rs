@@ -236,6 +236,11 @@ impl Compose {
                 ("CORDVIP_TRACES_UI_PORT", free_port()?.to_string()),
                 ("CORDVIP_EDGE_EPISODES", "1".to_owned()),
                 ("CORDVIP_EDGE_MAX_STEPS", EDGE_MAX_STEPS.to_string()),
+                // Poses tracked from the rendered depth, as on the real
+                // cell: with ground truth every step the gateway has no
+                // call for the pose tracker, and the traces would not show
+                // it.
+                ("CORDVIP_EDGE_SIM_POSES", "tracked".to_owned()),
             ],
             gateway_port,
         })
