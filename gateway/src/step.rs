@@ -152,12 +152,12 @@ impl<'a> Timings<'a> {
     }
 }
 
-/// The stage calls of a step, over the gateway's backends.
 /// Object poses a client gave with depth, not yet handed to the pose
 /// tracker as the start of its tracks (`Pipeline::object_poses`).
 #[derive(Debug, Default)]
 pub struct TrackStart(Option<Vec<v1::ObjectPose>>);
 
+/// The stage calls of a step, over the gateway's backends.
 pub struct Pipeline<'a> {
     pub backends: &'a Backends,
     pub model: &'a ModelNeeds,

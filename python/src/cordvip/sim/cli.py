@@ -57,6 +57,7 @@ from cordvip.train.dataset.zarr_store import DatasetError
 from cordvip.v1 import sim_pb2, sim_pb2_grpc
 
 EXIT_USAGE = 64  # EX_USAGE: a bad flag, reported in one line
+BINARY_HELP = "the cordvip binary (default: target/release/cordvip, else target/debug/cordvip)"
 
 
 def image_size(text: str) -> tuple[int, int]:
@@ -186,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.add_argument(
         "--binary",
         type=Path,
-        help="the cordvip binary (default: target/release/cordvip, else target/debug/cordvip)",
+        help=BINARY_HELP,
     )
     return parser
 
@@ -231,7 +232,7 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
     bundle.add_argument(
         "--cordvip",
         type=Path,
-        help="the cordvip binary (default: target/release/cordvip, else target/debug/cordvip)",
+        help=BINARY_HELP,
     )
     bundle.add_argument("--no-progress", action="store_true", help="no training progress bars")
     clouds = bundle.add_argument_group("clouds")
@@ -324,7 +325,7 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
     evaluation.add_argument(
         "--binary",
         type=Path,
-        help="the cordvip binary (default: target/release/cordvip, else target/debug/cordvip)",
+        help=BINARY_HELP,
     )
     evaluation.add_argument(
         "--object-points",

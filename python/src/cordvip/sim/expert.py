@@ -399,6 +399,14 @@ def pose_vector(pose: np.ndarray) -> np.ndarray:
     return np.concatenate([pose[:3, 3], rotation_to_quat(pose[:3, :3])])
 
 
+def step_towards(cell: Cell, previous: np.ndarray, action: np.ndarray, substeps: int) -> None:
+    """One control period of `substeps` physics steps, the targets moving from `previous` to
+    `action` at the physics rate, the way the edge agent streams a step's targets."""
+    for i in range(1, substeps + 1):
+        cell.command(previous + (action - previous) * (i / substeps))
+        cell.step()
+
+
 def run_episode(
     task_name: str,
     seed: int,
@@ -430,10 +438,7 @@ def run_episode(
         commanded.append(action)
         for object_id, pose in observation.objects_in_base.items():
             poses[object_id].append(pose_vector(pose))
-        previous = targets
-        for i in range(1, substeps + 1):
-            cell.command(previous + (action - previous) * (i / substeps))
-            cell.step()
+        step_towards(cell, targets, action, substeps)
         targets = action
     outcome = task.evaluate(cell)
     cell.close()

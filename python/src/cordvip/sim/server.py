@@ -109,6 +109,26 @@ def encode_intrinsics(k: Intrinsics) -> types_pb2.CameraIntrinsics:
     )
 
 
+def depth_frame(
+    cell: Cell, depth_m: np.ndarray, camera_id: str, time_s: float
+) -> types_pb2.RgbdFrame:
+    """`depth_m`, rendered by `cell`'s camera, as a float32-metre wire frame with the camera's
+    intrinsics and pose."""
+    k = cell.intrinsics
+    return types_pb2.RgbdFrame(
+        camera_id=camera_id,
+        capture_time=timestamp(time_s),
+        intrinsics=encode_intrinsics(k),
+        camera_in_base=encode_pose(cell.camera_in_base()),
+        depth=types_pb2.DepthImage(
+            encoding=types_pb2.DEPTH_ENCODING_FLOAT32_M,
+            width=k.width,
+            height=k.height,
+            data=depth_m.astype("<f4").tobytes(),
+        ),
+    )
+
+
 def object_models(task: Task) -> list[types_pb2.ObjectModel]:
     return [
         types_pb2.ObjectModel(
@@ -380,18 +400,7 @@ class SimulatedCellService(sim_pb2_grpc.SimulatedCellServicer):
             now_s = self._loop.sim_clock_s(episode)
             depth, color = cell.render(with_color=request.with_color)
             k = cell.intrinsics
-            frame = types_pb2.RgbdFrame(
-                camera_id="sim-rgbd",
-                capture_time=timestamp(now_s),
-                intrinsics=encode_intrinsics(k),
-                camera_in_base=encode_pose(cell.camera_in_base()),
-                depth=types_pb2.DepthImage(
-                    encoding=types_pb2.DEPTH_ENCODING_FLOAT32_M,
-                    width=k.width,
-                    height=k.height,
-                    data=depth.astype("<f4").tobytes(),
-                ),
-            )
+            frame = depth_frame(cell, depth, "sim-rgbd", now_s)
             if color is not None:
                 frame.color.CopyFrom(
                     types_pb2.ColorImage(

@@ -22,8 +22,8 @@ import numpy as np
 from cordvip.sim.cell import Cell, camera_looking_at_workspace
 from cordvip.sim.demos import free_loopback_port
 from cordvip.sim.evaluate import SERVICES, Child, wait_serving
-from cordvip.sim.expert import ScriptedExpert, observe
-from cordvip.sim.server import decode_pose, encode_intrinsics, encode_pose, object_models, timestamp
+from cordvip.sim.expert import ScriptedExpert, observe, step_towards
+from cordvip.sim.server import decode_pose, depth_frame, encode_pose, object_models
 from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
 from cordvip.v1 import pose_tracker_pb2, pose_tracker_pb2_grpc, types_pb2
 
@@ -117,19 +117,7 @@ def track_episode(
         targets = cell.target()
         for _ in range(task.max_steps):
             depth, _ = cell.render(with_color=False)
-            k = cell.intrinsics
-            frame = types_pb2.RgbdFrame(
-                camera_id="track-check",
-                capture_time=timestamp(cell.time_s),
-                intrinsics=encode_intrinsics(k),
-                camera_in_base=encode_pose(cell.camera_in_base()),
-                depth=types_pb2.DepthImage(
-                    encoding=types_pb2.DEPTH_ENCODING_FLOAT32_M,
-                    width=k.width,
-                    height=k.height,
-                    data=depth.astype("<f4").tobytes(),
-                ),
-            )
+            frame = depth_frame(cell, depth, "track-check", cell.time_s)
             reply = stub.Track(
                 pose_tracker_pb2.TrackRequest(session_id=session, frame=frame),
                 timeout=CALL_TIMEOUT_S,
@@ -144,10 +132,7 @@ def track_episode(
             action = expert.act(observe(cell))
             if action is None:
                 break
-            # Targets interpolated at the physics rate, as the edge agent streams them.
-            for i in range(1, substeps + 1):
-                cell.command(targets + (action - targets) * (i / substeps))
-                cell.step()
+            step_towards(cell, targets, action, substeps)
             targets = action
         return [
             _summary(seed, object_id, errors[object_id], moved[object_id], tracked[object_id])
