@@ -232,8 +232,13 @@ impl Pipeline<'_> {
                 self.start_pending_tracks(session_id, track_start, timings)
                     .await?;
                 per_frame.push(
-                    self.track(session_id, &observation.rgbd[0], timings)
-                        .await?,
+                    self.track(
+                        session_id,
+                        &observation.rgbd[0],
+                        observation.joint_state.as_ref(),
+                        timings,
+                    )
+                    .await?,
                 );
             } else {
                 return Err(GatewayError::Precondition(format!(
@@ -285,17 +290,20 @@ impl Pipeline<'_> {
     }
 
     /// Tracks stay on the replica the session is pinned to: a track's state
-    /// lives there, so this call is not retried elsewhere.
+    /// lives there, so this call is not retried elsewhere. The joints go
+    /// along so that the tracker can tell the hand from what it holds.
     async fn track(
         &self,
         session_id: &str,
         frame: &v1::RgbdFrame,
+        joint_state: Option<&v1::JointState>,
         timings: &mut Timings<'_>,
     ) -> Result<Vec<v1::ObjectPose>, GatewayError> {
         let set = &self.backends.pose_tracker;
         let message = v1::TrackRequest {
             session_id: session_id.to_owned(),
             frame: Some(frame.clone()),
+            joint_state: joint_state.cloned(),
         };
         let timeout = self.backends.call_timeout;
         let track = async {

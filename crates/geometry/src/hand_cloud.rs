@@ -88,6 +88,29 @@ impl Default for HandCloudConfig {
     }
 }
 
+impl HandCloudConfig {
+    /// `names` as the joint layout, or the built-in layout when `names` is
+    /// empty. A layout names as many joints as the built-in one: that is
+    /// the length of every joint vector on the wire.
+    pub fn with_joint_names(mut self, names: &[String]) -> Result<Self, GeometryError> {
+        if names.is_empty() {
+            return Ok(self);
+        }
+        if names.len() != BUILTIN_JOINT_LAYOUT.len() {
+            return Err(invalid(
+                "joint names",
+                format!(
+                    "expected {} names, got {}",
+                    BUILTIN_JOINT_LAYOUT.len(),
+                    names.len()
+                ),
+            ));
+        }
+        self.joint_layout = names.to_vec();
+        Ok(self)
+    }
+}
+
 /// How a frame's cloud is reduced to `num_points`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum SamplingMode {
@@ -339,6 +362,18 @@ impl HandCloudGenerator {
 
     pub fn seed(&self) -> u64 {
         self.config.seed
+    }
+
+    /// The hand root link's pose in the robot's root frame at `joints`
+    /// (layout order): the frame an object held in the hand moves with.
+    pub fn root_in_base(&self, joints: &[f64]) -> Result<Isometry3<f64>, GeometryError> {
+        check_joint_values(joints, self.joint_map.len(), "joint vector")?;
+        let root = self
+            .model
+            .link_index(&self.config.hand_root_link)
+            .ok_or_else(|| invalid("hand_root_link", "is not a link of the model"))?;
+        let poses = self.model.forward_kinematics(&self.joint_map, joints)?;
+        Ok(poses.get(root).copied().unwrap_or_else(Isometry3::identity))
     }
 
     /// Size of the union that `Fps` reduces: links × samples per link.

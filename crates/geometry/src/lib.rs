@@ -21,6 +21,7 @@ pub mod error;
 pub mod farthest_point_sampling;
 pub mod forward_kinematics;
 pub mod hand_cloud;
+pub mod hand_surface;
 pub mod mesh;
 pub mod normals;
 pub mod object_cloud;

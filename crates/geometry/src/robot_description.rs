@@ -186,6 +186,17 @@ impl RobotModel {
         Self::from_parsed(&robot, base_dir, options)
     }
 
+    /// The robot of the URDF at `urdf`, or the built-in one when `None`.
+    pub fn from_urdf_file_or_builtin(
+        urdf: Option<&Path>,
+        options: &LoadOptions,
+    ) -> Result<Self, GeometryError> {
+        match urdf {
+            Some(path) => Self::from_urdf_file(path, options),
+            None => Self::builtin(),
+        }
+    }
+
     /// The built-in UR5 + LEAP Hand ([`BUILTIN_URDF`]) with visual geometry.
     pub fn builtin() -> Result<Self, GeometryError> {
         Self::from_urdf_str(BUILTIN_URDF, None, &LoadOptions::default())

@@ -1,5 +1,5 @@
 """track-check: the pose error it reports, and one real episode through the pose tracker
-(`cordvip serve pose-tracker`) on the cell's rendered depth."""
+(`cordvip serve pose-tracker`) on the cell's rendered depth, with the robot's joints."""
 
 import json
 
@@ -39,6 +39,12 @@ def test_an_expert_episode_is_tracked_against_ground_truth(cordvip_binary, tmp_p
     assert toy.frames_at_rest > 0
     assert toy.frames_moved > 0
     assert toy.mean_mm_moved is not None
+    # Given the joints, the tracker carries the gripped toy with the palm while the fingers
+    # hide it. The toy settles in the grip unseen (it is some 0.1 m off by the time it is
+    # lifted, then stays so while it travels 0.3-0.4 m); a tracker that held it on the table
+    # was 0.19-0.23 m off on average.
+    assert toy.carried_frames >= 10
+    assert toy.mean_mm_moved < 150.0
     record = json.loads((tmp_path / RESULTS_FILE).read_text())
     assert record["seeds"] == [0]
     assert [o["object_id"] for o in record["objects"]] == [row.object_id for row in rows]

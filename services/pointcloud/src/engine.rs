@@ -28,37 +28,25 @@ fn invalid(field: impl Into<String>, reason: impl Into<String>) -> EngineError {
 
 /// Loads the robot the flags describe and builds its hand-cloud generator.
 pub fn hand_cloud_generator(robot: &RobotArgs) -> Result<HandCloudGenerator, EngineError> {
-    let model = match &robot.urdf {
-        None => RobotModel::builtin(),
-        Some(path) => RobotModel::from_urdf_file(
-            path,
-            &LoadOptions {
-                package_roots: robot.package_dirs.clone(),
-                geometry: if robot.collision_geometry {
-                    GeometrySource::Collision
-                } else {
-                    GeometrySource::Visual
-                },
-            },
-        ),
-    }
-    .map_err(|e| EngineError::Setup(format!("robot description: {e}")))?;
-    let mut config = HandCloudConfig {
+    let options = LoadOptions {
+        package_roots: robot.package_dirs.clone(),
+        geometry: if robot.collision_geometry {
+            GeometrySource::Collision
+        } else {
+            GeometrySource::Visual
+        },
+    };
+    let model = RobotModel::from_urdf_file_or_builtin(robot.urdf.as_deref(), &options)
+        .map_err(|e| EngineError::Setup(format!("robot description: {e}")))?;
+    let config = HandCloudConfig {
         hand_root_link: robot.hand_root_link.clone(),
         samples_per_link: robot.samples_per_link,
         num_points: robot.hand_points,
         seed: robot.seed,
         ..HandCloudConfig::default()
-    };
-    if !robot.joint_names.is_empty() {
-        if robot.joint_names.len() != JOINTS {
-            return Err(EngineError::Setup(format!(
-                "--joint-names: expected {JOINTS} names, got {}",
-                robot.joint_names.len()
-            )));
-        }
-        config.joint_layout = robot.joint_names.clone();
     }
+    .with_joint_names(&robot.joint_names)
+    .map_err(|e| EngineError::Setup(format!("--joint-names: {e}")))?;
     HandCloudGenerator::new(model, config)
         .map_err(|e| EngineError::Setup(format!("hand cloud: {e}")))
 }

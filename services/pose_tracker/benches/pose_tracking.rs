@@ -131,7 +131,7 @@ fn main() {
             tracked = 0;
             for (frame, truth) in sequence.frames.iter().zip(&sequence.truth) {
                 let started = Instant::now();
-                let estimate = std::hint::black_box(track.step(frame, &settings).unwrap());
+                let estimate = std::hint::black_box(track.step(frame, None, &settings).unwrap());
                 times.push(started.elapsed());
                 if estimate.status == TrackStatus::Tracked {
                     tracked += 1;

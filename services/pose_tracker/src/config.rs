@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use cordvip_geometry::point_to_plane_icp;
+use cordvip_geometry::{hand_cloud, point_to_plane_icp};
 use cordvip_rpc::ServerArgs;
 use cordvip_telemetry::TelemetryArgs;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
@@ -63,6 +63,11 @@ pub const DEFAULT_MAX_OBJECTS: usize = 256;
 pub const DEFAULT_SESSION_IDLE_SECS: u64 = 600;
 /// Seed of the model surface sampling.
 pub const DEFAULT_SEED: u64 = 0;
+pub const DEFAULT_HAND_SAMPLES: usize = 2048;
+pub const DEFAULT_HAND_CLEARANCE_M: f64 = 0.008;
+pub const DEFAULT_HAND_CONTACT_M: f64 = 0.01;
+pub const DEFAULT_MIN_HAND_CONTACTS: usize = 20;
+pub const DEFAULT_MAX_GRIP_BALANCE: f64 = 0.6;
 
 /// How a track predicts the next pose before refining it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -146,21 +151,63 @@ pub struct PoseTrackerConfig {
     pub seed: u64,
     /// Object models to register at start: ID=FILE (OBJ, STL, PLY, metres);
     /// repeatable.
-    #[arg(long = "object", value_name = "ID=FILE", value_parser = parse_object)]
+    #[arg(long = "object", value_name = "ID=FILE", value_parser = parse_named_path)]
     pub objects: Vec<(String, PathBuf)>,
     /// Pose a StartTrack without `initial_object_in_base` uses for an
     /// object: ID=x,y,z,qw,qx,qy,qz (the centred model frame in the base
     /// frame, metres, unit quaternion); repeatable.
     #[arg(long = "initial-pose", value_name = "ID=X,Y,Z,QW,QX,QY,QZ", value_parser = parse_initial_pose)]
     pub initial_poses: Vec<(String, Isometry3<f64>)>,
+    /// URDF of the robot whose hand handles the objects, used when a Track
+    /// request carries joints. Default: the built-in UR5 + right LEAP Hand
+    /// (the point-cloud service's).
+    #[arg(long, env = "CORDVIP_POSE_TRACKER_URDF", value_name = "PATH")]
+    pub urdf: Option<PathBuf>,
+    /// Root for `package://NAME/...` mesh paths, as NAME=DIR; repeatable.
+    #[arg(long = "package-dir", value_name = "NAME=DIR", value_parser = parse_named_path)]
+    pub package_dirs: Vec<(String, PathBuf)>,
+    /// The link whose subtree is the hand; a held object moves with it.
+    #[arg(long, env = "CORDVIP_POSE_TRACKER_HAND_ROOT_LINK", default_value = hand_cloud::DEFAULT_HAND_ROOT_LINK)]
+    pub hand_root_link: String,
+    /// The 22 URDF joint names in joint-vector order, comma-separated.
+    /// Default: the built-in robot's.
+    #[arg(
+        long,
+        env = "CORDVIP_POSE_TRACKER_JOINT_NAMES",
+        value_delimiter = ',',
+        value_name = "NAMES"
+    )]
+    pub joint_names: Vec<String>,
+    /// Samples of the hand's surface per frame; their spacing (about 5 mm
+    /// at the default on the LEAP Hand) should stay under the clearance.
+    #[arg(long, env = "CORDVIP_POSE_TRACKER_HAND_SAMPLES", default_value_t = DEFAULT_HAND_SAMPLES)]
+    pub hand_samples: usize,
+    /// Depth points this close to the hand's surface are the hand's and
+    /// are left out of every fit, metres.
+    #[arg(long, env = "CORDVIP_POSE_TRACKER_HAND_CLEARANCE_M", default_value_t = DEFAULT_HAND_CLEARANCE_M)]
+    pub hand_clearance_m: f64,
+    /// A model sample this close to the hand's surface touches it, metres.
+    #[arg(long, env = "CORDVIP_POSE_TRACKER_HAND_CONTACT_M", default_value_t = DEFAULT_HAND_CONTACT_M)]
+    pub hand_contact_m: f64,
+    /// Touching model samples (of --model-points) from which the hand may
+    /// grip an object: a gripped object whose fit fails moves with the
+    /// palm (CARRIED).
+    #[arg(long, env = "CORDVIP_POSE_TRACKER_MIN_HAND_CONTACTS", default_value_t = DEFAULT_MIN_HAND_CONTACTS)]
+    pub min_hand_contacts: usize,
+    /// Largest length of the touching samples' mean outward normal for a
+    /// grip, 0..1: a hand that touches one face only (1) rests on or
+    /// pushes the object; one that touches opposite faces (near 0) grips
+    /// it.
+    #[arg(long, env = "CORDVIP_POSE_TRACKER_MAX_GRIP_BALANCE", default_value_t = DEFAULT_MAX_GRIP_BALANCE)]
+    pub max_grip_balance: f64,
 }
 
-fn parse_object(value: &str) -> Result<(String, PathBuf), String> {
+fn parse_named_path(value: &str) -> Result<(String, PathBuf), String> {
     match value.split_once('=') {
         Some((id, path)) if !id.is_empty() && !path.is_empty() => {
             Ok((id.to_owned(), PathBuf::from(path)))
         }
-        _ => Err(format!("expected ID=FILE, got {value:?}")),
+        _ => Err(format!("expected NAME=PATH, got {value:?}")),
     }
 }
 
@@ -213,7 +260,7 @@ mod tests {
         ] {
             assert!(parse_initial_pose(bad).is_err(), "{bad}");
         }
-        assert!(parse_object("cup=a.obj").is_ok());
-        assert!(parse_object("cup").is_err());
+        assert!(parse_named_path("cup=a.obj").is_ok());
+        assert!(parse_named_path("cup").is_err());
     }
 }

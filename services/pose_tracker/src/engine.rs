@@ -12,8 +12,11 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex, PoisonError, RwLock};
 use std::time::{Duration, Instant, SystemTime};
 
+use cordvip_geometry::hand_cloud::{HandCloudConfig, HandCloudGenerator};
+use cordvip_geometry::hand_surface::HandSurface;
 use cordvip_geometry::mesh::MeshOrPoints;
 use cordvip_geometry::object_cloud::ObjectModel;
+use cordvip_geometry::robot_description::{LoadOptions, RobotModel};
 use cordvip_geometry::scene_cloud::PixelWindow;
 use nalgebra::{Isometry3, Vector3};
 
@@ -65,6 +68,9 @@ type SharedSession = Arc<Mutex<Session>>;
 
 pub struct PoseTrackerEngine {
     settings: TrackerSettings,
+    /// The robot's hand, posed by a Track request's joints.
+    hand: HandCloudGenerator,
+    hand_samples: usize,
     model_points: usize,
     seed: u64,
     max_objects: usize,
@@ -93,13 +99,34 @@ impl PoseTrackerEngine {
             ("--max-objects", config.max_objects),
             ("--max-sessions", config.max_sessions),
             ("--max-tracks-per-session", config.max_tracks_per_session),
+            ("--hand-samples", config.hand_samples),
         ] {
             if value == 0 {
                 return Err(EngineError::Setup(format!("{flag} must be at least 1")));
             }
         }
+        let robot = RobotModel::from_urdf_file_or_builtin(
+            config.urdf.as_deref(),
+            &LoadOptions {
+                package_roots: config.package_dirs.clone(),
+                ..LoadOptions::default()
+            },
+        )
+        .map_err(|e| EngineError::Setup(format!("robot description: {e}")))?;
+        let hand_config = HandCloudConfig {
+            hand_root_link: config.hand_root_link.clone(),
+            num_points: config.hand_samples,
+            seed: config.seed,
+            ..HandCloudConfig::default()
+        }
+        .with_joint_names(&config.joint_names)
+        .map_err(|e| EngineError::Setup(format!("--joint-names: {e}")))?;
+        let hand = HandCloudGenerator::new(robot, hand_config)
+            .map_err(|e| EngineError::Setup(format!("hand: {e}")))?;
         let engine = PoseTrackerEngine {
             settings,
+            hand,
+            hand_samples: config.hand_samples,
             model_points: config.model_points,
             seed: config.seed,
             max_objects: config.max_objects,
@@ -265,11 +292,12 @@ impl PoseTrackerEngine {
     }
 
     /// Refines every track of the session against `frame`, in object-id
-    /// order.
+    /// order; `joints` (joint-vector order) place the hand in the frame.
     pub fn track(
         &self,
         session_id: &str,
         frame: &DepthFrame,
+        joints: Option<&[f64]>,
     ) -> Result<Vec<PoseEstimate>, EngineError> {
         let session = self.existing_session(session_id)?;
         let mut session = lock(&session);
@@ -288,6 +316,10 @@ impl PoseTrackerEngine {
                 ),
             ));
         }
+        let hand = joints
+            .map(|joints| HandSurface::new(&self.hand, joints, self.hand_samples))
+            .transpose()
+            .map_err(|e| EngineError::geometry("TrackRequest.joint_state", e))?;
         let settings = &self.settings;
         let estimates = session
             .tracks
@@ -295,7 +327,7 @@ impl PoseTrackerEngine {
             .map(|(object_id, track)| {
                 let _span =
                     tracing::info_span!("track_object", object_id = object_id.as_str()).entered();
-                track.step(frame, settings)
+                track.step(frame, hand.as_ref(), settings)
             })
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| EngineError::geometry("TrackRequest.frame", e))?;

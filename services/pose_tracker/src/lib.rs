@@ -11,7 +11,13 @@
 //! camera (`cordvip_geometry::point_to_plane_icp`). A fit that is poor (the
 //! hand covers the object) keeps the last good pose, flagged HELD; a
 //! refined pose that moved faster than the velocity bound is flagged
-//! JUMP_FLAGGED and not accepted. Poses pushed through `IngestPoses`
+//! JUMP_FLAGGED and not accepted. When a frame comes with the robot's
+//! joints, the hand is posed by forward kinematics of the robot
+//! description (`cordvip_geometry::hand_surface`): depth on the hand's own
+//! surface is left out of every fit, and an object the hand grips (touches
+//! on opposite faces) moves with the palm, refined where it shows and
+//! flagged CARRIED where the fingers hide it; the place it was taken from
+//! stays a guess, so an object the hand never lifted is found again. Poses pushed through `IngestPoses`
 //! replace the track's pose: the next `Track` reply reports them as
 //! EXTERNAL, and later frames refine from them, so an estimator that pushes
 //! every frame is used instead of ICP and one that pushes now and then

@@ -6,7 +6,9 @@ use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
 use cordvip_geometry::scene_cloud::PixelWindow;
-use cordvip_proto::convert::{FieldError, decode_pose, encode_pose, encode_vec3};
+use cordvip_proto::convert::{
+    FieldError, decode_joint_positions, decode_pose, encode_pose, encode_vec3,
+};
 use cordvip_proto::geometry::{camera_depth, object_geometry};
 use cordvip_proto::v1;
 use cordvip_proto::v1::pose_tracker_service_server::PoseTrackerService;
@@ -117,6 +119,7 @@ fn status_to_wire(status: TrackStatus) -> i32 {
         TrackStatus::Held => v1::TrackStatus::Held as i32,
         TrackStatus::External => v1::TrackStatus::External as i32,
         TrackStatus::JumpFlagged => v1::TrackStatus::JumpFlagged as i32,
+        TrackStatus::Carried => v1::TrackStatus::Carried as i32,
     }
 }
 
@@ -192,9 +195,14 @@ impl PoseTrackerService for PoseTrackerRpc {
             .as_ref()
             .ok_or_else(|| FieldError::new("TrackRequest.frame", "is required"))?;
         let frame = depth_frame("TrackRequest.frame", frame)?;
+        let joints = request
+            .joint_state
+            .as_ref()
+            .map(|state| decode_joint_positions("TrackRequest.joint_state", Some(state)))
+            .transpose()?;
         let session_id = request.session_id;
         let estimates = self
-            .run(move |engine| engine.track(&session_id, &frame))
+            .run(move |engine| engine.track(&session_id, &frame, joints.as_ref().map(|j| &j[..])))
             .await?;
         Ok(Response::new(v1::TrackReply {
             poses: estimates.iter().map(encode_estimate).collect(),

@@ -5,6 +5,7 @@
 use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
+use cordvip_geometry::hand_surface::HandSurface;
 use cordvip_geometry::object_cloud::{ModelCloud, ObjectModel};
 use cordvip_geometry::point_to_plane_icp::{
     DEFAULT_MIN_FACING_COSINE, FitQuality, IcpParameters, VisibleModel, fit_quality, refine_pose,
@@ -48,6 +49,10 @@ pub struct TrackerSettings {
     pub init_tolerance_m: f64,
     pub init_tolerance_rad: f64,
     pub prediction: Prediction,
+    pub hand_clearance_m: f64,
+    pub hand_contact_m: f64,
+    pub min_hand_contacts: usize,
+    pub max_grip_balance: f64,
 }
 
 impl TrackerSettings {
@@ -76,6 +81,10 @@ impl TrackerSettings {
             init_tolerance_m: config.init_tolerance_m,
             init_tolerance_rad: config.init_tolerance_rad,
             prediction: config.prediction,
+            hand_clearance_m: config.hand_clearance_m,
+            hand_contact_m: config.hand_contact_m,
+            min_hand_contacts: config.min_hand_contacts,
+            max_grip_balance: config.max_grip_balance,
         };
         for icp in [&settings.icp, &settings.icp_tracking] {
             icp.validate()
@@ -96,6 +105,8 @@ impl TrackerSettings {
             ),
             ("--init-tolerance-m", settings.init_tolerance_m),
             ("--init-tolerance-rad", settings.init_tolerance_rad),
+            ("--hand-clearance-m", settings.hand_clearance_m),
+            ("--hand-contact-m", settings.hand_contact_m),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(EngineError::Setup(format!(
@@ -106,6 +117,7 @@ impl TrackerSettings {
         for (flag, value) in [
             ("--min-inlier-ratio", settings.min_inlier_ratio),
             ("--max-see-through", settings.max_see_through),
+            ("--max-grip-balance", settings.max_grip_balance),
         ] {
             if !(0.0..=1.0).contains(&value) {
                 return Err(EngineError::Setup(format!(
@@ -161,6 +173,9 @@ pub enum TrackStatus {
     External,
     /// The refined pose moved faster than the bounds allow; not accepted.
     JumpFlagged,
+    /// Touching the hand and not refined (the fingers hide it): the good
+    /// pose moved with the palm.
+    Carried,
 }
 
 /// One object's answer to one frame.
@@ -209,6 +224,40 @@ pub struct Track {
     tracking: bool,
     /// Where the object is on the first frame, when the client knows.
     first_frame_box: Option<PixelWindow>,
+    /// The palm when the good pose was set, and whether the hand gripped
+    /// the object then: the next frame's prediction moves it with the palm.
+    palm_at_good: Option<Isometry3<f64>>,
+    in_hand: bool,
+    /// While the good pose is carried, the last pose before the hand took
+    /// the object (and whether it was given): where it is if the hand never
+    /// held it or let it go.
+    left_at: Option<(TimedPose, bool)>,
+}
+
+/// One starting guess for a frame's refinement, and what the result is
+/// judged against by the velocity bound.
+struct Hypothesis {
+    start: Isometry3<f64>,
+    reference: TimedPose,
+    /// The reference was given, not refined: the init tolerance applies.
+    given: bool,
+    /// The frame-to-frame gate applies (the start is the tracked prediction).
+    tracking: bool,
+    /// The pose an accepted result's velocity is measured from; `None`
+    /// where the object may have rested meanwhile.
+    velocity_from: Option<TimedPose>,
+}
+
+/// A hypothesis refined against the frame.
+enum Refinement {
+    Accepted(Fitted),
+    Jumped(Fitted),
+    Poor(FitQuality),
+}
+
+struct Fitted {
+    object_in_base: Isometry3<f64>,
+    fit: FitQuality,
 }
 
 const NO_FIT: FitQuality = FitQuality {
@@ -238,6 +287,9 @@ impl Track {
             external_pending: false,
             tracking: false,
             first_frame_box,
+            palm_at_good: None,
+            in_hand: false,
+            left_at: None,
         }
     }
 
@@ -265,116 +317,183 @@ impl Track {
         self.external_pending = true;
         self.tracking = false;
         self.first_frame_box = None;
+        self.palm_at_good = None;
+        self.in_hand = false;
+        self.left_at = None;
     }
 
-    /// The track's answer to `frame`.
+    /// The track's answer to `frame`; `hand` is the hand's surface at the
+    /// frame's capture, when the client sent the joints.
+    ///
+    /// Up to three starting guesses are refined: the prediction from the
+    /// good pose; the good pose moved with the palm, when the hand gripped
+    /// the object; and, while carried, where the object was before the
+    /// hand took it. The accepted fit with the most inliers wins; with
+    /// none accepted, an object in the hand is carried, any other held.
     pub fn step(
         &mut self,
         frame: &DepthFrame,
+        hand: Option<&HandSurface>,
         settings: &TrackerSettings,
     ) -> Result<PoseEstimate, GeometryError> {
-        let predicted = self.predict(frame.capture_time, settings);
         let window = self.first_frame_box.take();
-        let scene = crop_scene(
+        let crop = Crop {
             frame,
-            &predicted,
-            self.model.bounding_radius_m + settings.crop_margin_m,
-            window.as_ref(),
-            settings.max_scene_points,
-        )?;
-        let camera_in_model = predicted.inverse_transform_point(&Point3::from(
-            frame.camera.camera_in_base.translation.vector,
-        ));
-        let visible = VisibleModel::facing(
-            &self.model.cloud,
-            &camera_in_model,
-            DEFAULT_MIN_FACING_COSINE,
-        )
-        .ok();
+            window: window.as_ref(),
+            hand,
+            radius_m: self.model.bounding_radius_m + settings.crop_margin_m,
+        };
         if self.external_pending {
             self.external_pending = false;
-            let fit = visible.as_ref().map_or(NO_FIT, |visible| {
-                fit_quality(
-                    visible,
-                    &scene,
-                    &self.good.object_in_base,
-                    settings.icp.inlier_distance_m,
-                )
-            });
+            let fit = crop
+                .visible_scene(&self.model, &self.good.object_in_base, settings)?
+                .map_or(NO_FIT, |(visible, scene)| {
+                    fit_quality(
+                        &visible,
+                        &scene,
+                        &self.good.object_in_base,
+                        settings.icp.inlier_distance_m,
+                    )
+                });
+            self.note_hand(hand, settings);
             return Ok(self.held(TrackStatus::External, fit));
         }
-        let Some(visible) = visible.filter(|_| scene.len() >= settings.min_inliers) else {
-            return Ok(self.held(TrackStatus::Held, NO_FIT));
+        let carried = match (hand, self.in_hand, self.palm_at_good) {
+            (Some(hand), true, Some(palm_then)) => {
+                Some(hand.palm_in_base() * palm_then.inverse() * self.good.object_in_base)
+            }
+            _ => None,
         };
-        let icp = if self.tracking {
-            &settings.icp_tracking
-        } else {
-            &settings.icp
-        };
-        let refined = refine_pose(&visible, &scene, &predicted, icp)?;
-        let fit = refined.fit;
-        let good_fit = fit.inliers >= settings.min_inliers
-            && fit.inlier_ratio >= settings.min_inlier_ratio
-            && fit.rms_residual_m <= settings.max_residual_m;
-        let seen_through = see_through_share(
-            &visible,
-            &refined.object_in_base,
-            frame.camera.depth.pixels(),
-            &frame.camera.intrinsics,
-            &frame.camera.camera_in_base,
-            SEE_THROUGH_TOLERANCE_M,
-        );
-        if !good_fit || seen_through.is_none_or(|share| share > settings.max_see_through) {
-            return Ok(self.held(TrackStatus::Held, fit));
+        let mut hypotheses = vec![Hypothesis {
+            start: self.predict(frame.capture_time, settings),
+            reference: self.good,
+            given: self.given,
+            tracking: self.tracking,
+            velocity_from: Some(self.good).filter(|_| !self.given),
+        }];
+        if let Some(carried) = carried {
+            hypotheses.push(Hypothesis {
+                start: carried,
+                reference: TimedPose {
+                    object_in_base: carried,
+                    time: self.good.time,
+                },
+                given: self.given,
+                tracking: false,
+                velocity_from: Some(self.good).filter(|_| !self.given),
+            });
         }
-        let since_good_secs = self
-            .good
-            .time
-            .and_then(|t| frame.capture_time.duration_since(t).ok())
-            .unwrap_or(Duration::ZERO)
-            .as_secs_f64();
-        let (moved_m, turned_rad) = motion(&self.good.object_in_base, &refined.object_in_base);
-        let (slack_m, slack_rad) = if self.given {
-            (settings.init_tolerance_m, settings.init_tolerance_rad)
-        } else {
-            (0.0, 0.0)
-        };
-        let jumped = moved_m > settings.max_speed_m_per_sec * since_good_secs + slack_m
-            || turned_rad > settings.max_angular_speed_rad_per_sec * since_good_secs + slack_rad;
-        if jumped {
+        if let Some((left_at, given)) = self.left_at {
+            hypotheses.push(Hypothesis {
+                start: left_at.object_in_base,
+                reference: left_at,
+                given,
+                tracking: false,
+                velocity_from: None,
+            });
+        }
+        let mut accepted: Option<(usize, Fitted)> = None;
+        let mut jumped = None;
+        let mut predicted_fit = NO_FIT;
+        for (index, hypothesis) in hypotheses.iter().enumerate() {
+            match crop.refine(&self.model, hypothesis, settings)? {
+                Refinement::Accepted(parts) => {
+                    if accepted
+                        .as_ref()
+                        .is_none_or(|(_, best)| parts.fit.inliers > best.fit.inliers)
+                    {
+                        accepted = Some((index, parts));
+                    }
+                }
+                Refinement::Jumped(parts) => {
+                    if index == 0 {
+                        predicted_fit = parts.fit;
+                    }
+                    jumped.get_or_insert(parts);
+                }
+                Refinement::Poor(fit) => {
+                    if index == 0 {
+                        predicted_fit = fit;
+                    }
+                }
+            }
+        }
+        if let Some((index, refined)) = accepted {
+            self.velocity = hypotheses[index].velocity_from.and_then(|from| {
+                let secs = frame
+                    .capture_time
+                    .duration_since(from.time?)
+                    .ok()?
+                    .as_secs_f64();
+                let turn = refined.object_in_base.rotation * from.object_in_base.rotation.inverse();
+                (secs > 0.0).then(|| Velocity {
+                    linear_m_per_sec: (refined.object_in_base.translation.vector
+                        - from.object_in_base.translation.vector)
+                        / secs,
+                    angular_rad_per_sec: turn.scaled_axis() / secs,
+                })
+            });
+            self.good = TimedPose {
+                object_in_base: refined.object_in_base,
+                time: Some(frame.capture_time),
+            };
+            self.given = false;
+            self.tracking = true;
+            self.left_at = None;
+            self.note_hand(hand, settings);
+            return Ok(self.estimate(TrackStatus::Tracked, refined.fit));
+        }
+        if let Some(carried) = carried {
+            self.left_at.get_or_insert((self.good, self.given));
+            self.good = TimedPose {
+                object_in_base: carried,
+                time: Some(frame.capture_time),
+            };
+            self.velocity = None;
+            self.given = false;
+            self.tracking = false;
+            self.note_hand(hand, settings);
+            return Ok(self.estimate(TrackStatus::Carried, predicted_fit));
+        }
+        self.note_hand(hand, settings);
+        if let Some(flagged) = jumped {
             self.velocity = None;
             self.tracking = false;
             return Ok(PoseEstimate {
                 object_id: self.object_id.clone(),
-                object_in_base: refined.object_in_base,
+                object_in_base: flagged.object_in_base,
                 time: Some(frame.capture_time),
                 status: TrackStatus::JumpFlagged,
-                fit,
+                fit: flagged.fit,
             });
         }
-        self.velocity = (since_good_secs > 0.0 && !self.given).then(|| {
-            let turn =
-                refined.object_in_base.rotation * self.good.object_in_base.rotation.inverse();
-            Velocity {
-                linear_m_per_sec: (refined.object_in_base.translation.vector
-                    - self.good.object_in_base.translation.vector)
-                    / since_good_secs,
-                angular_rad_per_sec: turn.scaled_axis() / since_good_secs,
-            }
+        Ok(self.held(TrackStatus::Held, predicted_fit))
+    }
+
+    /// Remembers the palm and whether the hand grips the good pose (many
+    /// samples touching, on opposite faces), for the next frame's
+    /// prediction; without joints, forgets both.
+    fn note_hand(&mut self, hand: Option<&HandSurface>, settings: &TrackerSettings) {
+        self.palm_at_good = hand.map(|hand| *hand.palm_in_base());
+        self.in_hand = hand.is_some_and(|hand| {
+            let touch = hand.touch(
+                &self.model.cloud,
+                &self.good.object_in_base,
+                settings.hand_contact_m,
+            );
+            touch.samples >= settings.min_hand_contacts
+                && touch.normal_balance <= settings.max_grip_balance
         });
-        self.good = TimedPose {
-            object_in_base: refined.object_in_base,
-            time: Some(frame.capture_time),
-        };
-        self.given = false;
-        self.tracking = true;
-        Ok(PoseEstimate {
+    }
+
+    fn estimate(&self, status: TrackStatus, fit: FitQuality) -> PoseEstimate {
+        PoseEstimate {
             object_id: self.object_id.clone(),
-            object_in_base: refined.object_in_base,
-            time: Some(frame.capture_time),
-            status: TrackStatus::Tracked,
+            object_in_base: self.good.object_in_base,
+            time: self.good.time,
+            status,
             fit,
-        })
+        }
     }
 
     /// The good pose moved on to `time` by the prediction model.
@@ -401,13 +520,102 @@ impl Track {
             self.velocity = None;
             self.tracking = false;
         }
-        PoseEstimate {
-            object_id: self.object_id.clone(),
-            object_in_base: self.good.object_in_base,
-            time: self.good.time,
-            status,
-            fit,
+        self.estimate(status, fit)
+    }
+}
+
+/// What one frame offers every hypothesis: its depth, the first frame's
+/// region, the hand to leave out, and the crop radius around a pose.
+struct Crop<'a> {
+    frame: &'a DepthFrame,
+    window: Option<&'a PixelWindow>,
+    hand: Option<&'a HandSurface>,
+    radius_m: f64,
+}
+
+impl Crop<'_> {
+    /// The model's side facing the camera from `object_in_base`, and the
+    /// depth around it less the hand; `None` when either is too small to
+    /// fit.
+    fn visible_scene(
+        &self,
+        model: &TrackedModel,
+        object_in_base: &Isometry3<f64>,
+        settings: &TrackerSettings,
+    ) -> Result<Option<(VisibleModel, Vec<Point>)>, GeometryError> {
+        let scene = crop_scene(
+            self.frame,
+            object_in_base,
+            self.radius_m,
+            self.window,
+            self.hand.map(|hand| (hand, settings.hand_clearance_m)),
+            settings.max_scene_points,
+        )?;
+        let camera_in_model = object_in_base.inverse_transform_point(&Point3::from(
+            self.frame.camera.camera_in_base.translation.vector,
+        ));
+        let visible =
+            VisibleModel::facing(&model.cloud, &camera_in_model, DEFAULT_MIN_FACING_COSINE).ok();
+        Ok(visible
+            .filter(|_| scene.len() >= settings.min_inliers)
+            .map(|visible| (visible, scene)))
+    }
+
+    /// Refines `hypothesis` and gates the result on its fit, on depth
+    /// seen through it and on the velocity bound.
+    fn refine(
+        &self,
+        model: &TrackedModel,
+        hypothesis: &Hypothesis,
+        settings: &TrackerSettings,
+    ) -> Result<Refinement, GeometryError> {
+        let Some((visible, scene)) = self.visible_scene(model, &hypothesis.start, settings)? else {
+            return Ok(Refinement::Poor(NO_FIT));
+        };
+        let icp = if hypothesis.tracking {
+            &settings.icp_tracking
+        } else {
+            &settings.icp
+        };
+        let refined = refine_pose(&visible, &scene, &hypothesis.start, icp)?;
+        let fit = refined.fit;
+        let good_fit = fit.inliers >= settings.min_inliers
+            && fit.inlier_ratio >= settings.min_inlier_ratio
+            && fit.rms_residual_m <= settings.max_residual_m;
+        let camera = &self.frame.camera;
+        let seen_through = see_through_share(
+            &visible,
+            &refined.object_in_base,
+            camera.depth.pixels(),
+            &camera.intrinsics,
+            &camera.camera_in_base,
+            SEE_THROUGH_TOLERANCE_M,
+        );
+        if !good_fit || seen_through.is_none_or(|share| share > settings.max_see_through) {
+            return Ok(Refinement::Poor(fit));
         }
+        let reference = &hypothesis.reference;
+        let since_secs = reference
+            .time
+            .and_then(|t| self.frame.capture_time.duration_since(t).ok())
+            .unwrap_or(Duration::ZERO)
+            .as_secs_f64();
+        let (moved_m, turned_rad) = motion(&reference.object_in_base, &refined.object_in_base);
+        let (slack_m, slack_rad) = if hypothesis.given {
+            (settings.init_tolerance_m, settings.init_tolerance_rad)
+        } else {
+            (0.0, 0.0)
+        };
+        let parts = Fitted {
+            object_in_base: refined.object_in_base,
+            fit,
+        };
+        if moved_m > settings.max_speed_m_per_sec * since_secs + slack_m
+            || turned_rad > settings.max_angular_speed_rad_per_sec * since_secs + slack_rad
+        {
+            return Ok(Refinement::Jumped(parts));
+        }
+        Ok(Refinement::Accepted(parts))
     }
 }
 
@@ -422,13 +630,15 @@ fn motion(from: &Isometry3<f64>, to: &Isometry3<f64>) -> (f64, f64) {
 
 /// The depth points within `radius_m` of the predicted centre, base frame:
 /// only the pixels the sphere projects onto (and inside `restrict`, when
-/// given) are read, with a stride that keeps the read near the budget,
-/// then the kept points are thinned evenly to `max_points`.
+/// given) are read, with a stride that keeps the read near the budget;
+/// points within the clearance of `hand` are dropped, then the kept points
+/// are thinned evenly to `max_points`.
 fn crop_scene(
     frame: &DepthFrame,
     object_in_base: &Isometry3<f64>,
     radius_m: f64,
     restrict: Option<&PixelWindow>,
+    hand: Option<(&HandSurface, f64)>,
     max_points: usize,
 ) -> Result<Vec<Point>, GeometryError> {
     let centre = Point3::from(object_in_base.translation.vector);
@@ -465,6 +675,10 @@ fn crop_scene(
         .into_iter()
         .filter(|p| (Vector3::new(p[0], p[1], p[2]) - centre).norm_squared() <= radius_squared)
         .collect();
+    let inside = match hand {
+        Some((hand, clearance_m)) => hand.without_hand(inside, clearance_m),
+        None => inside,
+    };
     if inside.len() <= max_points {
         return Ok(inside);
     }
@@ -476,6 +690,7 @@ fn crop_scene(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testing::{self, SceneSolid};
     use cordvip_geometry::mesh::MeshOrPoints;
 
     fn plane_model() -> Arc<TrackedModel> {
@@ -512,6 +727,10 @@ mod tests {
             init_tolerance_m: 0.04,
             init_tolerance_rad: 0.5,
             prediction: Prediction::ConstantVelocity,
+            hand_clearance_m: 0.008,
+            hand_contact_m: 0.01,
+            min_hand_contacts: 20,
+            max_grip_balance: 0.6,
         }
     }
 
@@ -543,6 +762,191 @@ mod tests {
         let held = track.held(TrackStatus::Held, NO_FIT);
         assert_eq!(held.time, Some(t0));
         assert_eq!(track.velocity, None);
+    }
+
+    /// Samples on the six faces of a box of half-extents `half_m` at
+    /// `box_in_base`, about `spacing_m` apart: a hand part's surface.
+    fn box_surface(
+        half_m: Vector3<f64>,
+        box_in_base: &Isometry3<f64>,
+        spacing_m: f64,
+    ) -> Vec<Point> {
+        let steps = |h: f64| ((2.0 * h / spacing_m).ceil() as usize).max(1);
+        let mut points = Vec::new();
+        for axis in 0..3 {
+            let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+            for side in [-1.0, 1.0] {
+                for i in 0..=steps(half_m[u]) {
+                    for j in 0..=steps(half_m[v]) {
+                        let mut local = Vector3::zeros();
+                        local[axis] = side * half_m[axis];
+                        local[u] =
+                            -half_m[u] + 2.0 * half_m[u] * i as f64 / steps(half_m[u]) as f64;
+                        local[v] =
+                            -half_m[v] + 2.0 * half_m[v] * j as f64 / steps(half_m[v]) as f64;
+                        let p = box_in_base * Point3::from(local);
+                        points.push([p.x as f32, p.y as f32, p.z as f32]);
+                    }
+                }
+            }
+        }
+        points
+    }
+
+    /// A gripper around the L-block (its parts placed in the block's
+    /// centred frame at the grip): two jaws `gap_m` off the block's end
+    /// faces and a 30 cm plate 1.5 cm over its top that hides it from the
+    /// test camera. Returns the scene solids and the hand's surface.
+    fn gripper(hand_in_base: &Isometry3<f64>, gap_m: f64) -> (Vec<SceneSolid>, HandSurface) {
+        let centre = testing::source_from_centre(&testing::l_block())
+            .translation
+            .vector;
+        let part = |x: f64, y: f64, z: f64| {
+            hand_in_base * Isometry3::translation(x - centre.x, y - centre.y, z - centre.z)
+        };
+        let parts = [
+            (
+                Vector3::new(0.005, 0.03, 0.015),
+                part(-0.005 - gap_m, 0.03, 0.015),
+            ),
+            (
+                Vector3::new(0.005, 0.015, 0.015),
+                part(0.085 + gap_m, 0.015, 0.015),
+            ),
+            (Vector3::new(0.15, 0.15, 0.005), part(0.04, 0.03, 0.05)),
+        ];
+        let samples: Vec<Point> = parts
+            .iter()
+            .flat_map(|(half, pose)| box_surface(*half, pose, 0.004))
+            .collect();
+        let solids = parts
+            .iter()
+            .map(|(half, pose)| SceneSolid::cuboid(*half, *pose))
+            .collect();
+        (
+            solids,
+            HandSurface::from_points(*hand_in_base, &samples).unwrap(),
+        )
+    }
+
+    fn frame_of(
+        object_in_base: &Isometry3<f64>,
+        hand: Vec<SceneSolid>,
+        index: usize,
+    ) -> DepthFrame {
+        let camera = testing::camera_in_base();
+        let depth = testing::render_depth(
+            &testing::l_block_scene(object_in_base, hand),
+            &testing::INTRINSICS,
+            &camera,
+        );
+        DepthFrame {
+            camera: CameraDepth {
+                intrinsics: testing::INTRINSICS,
+                camera_in_base: camera,
+                depth: cordvip_geometry::scene_cloud::OwnedDepth::Uint16 {
+                    data: testing::to_noisy_millimetres(&depth, 0.0007, index as u64),
+                    unit_m: testing::DEPTH_UNIT_M,
+                },
+            },
+            capture_time: testing::test_time(index as f64 * 0.1),
+        }
+    }
+
+    fn l_block_track(start: Isometry3<f64>) -> Track {
+        let model = ObjectModel::from_mesh(testing::l_block()).unwrap();
+        Track::start(
+            "l",
+            Arc::new(TrackedModel::new(model, 2048, 0).unwrap()),
+            start,
+            None,
+        )
+    }
+
+    /// Where the gripper takes the block: up 6 cm and down again while it
+    /// slides 10 cm along x and 5 cm along y and turns 40°, `progress` 0..1.
+    fn carry(rest: &Isometry3<f64>, progress: f64) -> Isometry3<f64> {
+        let eased = 0.5 - 0.5 * (std::f64::consts::PI * progress).cos();
+        let lift = 0.06 * (std::f64::consts::PI * progress).sin();
+        Isometry3::from_parts(
+            Translation3::from(
+                rest.translation.vector + Vector3::new(0.1 * eased, 0.05 * eased, lift),
+            ),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 40f64.to_radians() * eased)
+                * rest.rotation,
+        )
+    }
+
+    #[test]
+    fn a_gripped_object_the_hand_hides_moves_with_the_palm() {
+        let settings = settings();
+        let rest = testing::resting_pose(0.3);
+        let put_down = carry(&rest, 1.0);
+        let away = Isometry3::translation(0.6, 0.0, 0.3) * rest;
+        let mut track = l_block_track(rest);
+        // (object, hand, jaw gap) per frame: the hand away, then over the
+        // block with open jaws, closing, carrying it, opening, leaving.
+        let mut script = Vec::new();
+        script.extend((0..4).map(|_| (rest, away, 0.03)));
+        script.extend((0..3).map(|_| (rest, rest, 0.03)));
+        script.push((rest, rest, 0.002));
+        script.extend((1..=20).map(|i| {
+            let at = carry(&rest, f64::from(i) / 20.0);
+            (at, at, 0.002)
+        }));
+        script.push((put_down, put_down, 0.03));
+        script.extend((1..=6).map(|i| {
+            let leaving = Isometry3::translation(0.1 * f64::from(i), 0.0, 0.05 * f64::from(i));
+            (put_down, leaving * put_down, 0.03)
+        }));
+        let mut carried = 0;
+        for (index, (object, hand, gap)) in script.iter().enumerate() {
+            let (solids, surface) = gripper(hand, *gap);
+            let estimate = track
+                .step(&frame_of(object, solids, index), Some(&surface), &settings)
+                .unwrap();
+            let (error_m, _) = testing::pose_error(&estimate.object_in_base, object);
+            carried += usize::from(estimate.status == TrackStatus::Carried);
+            assert!(
+                error_m < 0.005,
+                "frame {index}: {:?} {error_m} m off",
+                estimate.status
+            );
+            if index < 4 || index + 3 >= script.len() {
+                assert_eq!(estimate.status, TrackStatus::Tracked, "frame {index}");
+            }
+        }
+        assert!(carried >= 15, "{carried} frames carried");
+    }
+
+    #[test]
+    fn an_object_the_hand_lets_slip_is_found_where_it_was() {
+        let settings = settings();
+        let rest = testing::resting_pose(0.3);
+        let mut track = l_block_track(rest);
+        let mut statuses = Vec::new();
+        for index in 0..16 {
+            // Gripped from frame 2; from frame 4 the hand slides away
+            // without the block, 4 cm a frame.
+            let slide = 0.04 * f64::from(index.max(4) - 4);
+            let hand = Isometry3::translation(slide, 0.0, 0.0) * rest;
+            let gap = if index < 2 { 0.03 } else { 0.002 };
+            let (solids, surface) = gripper(&hand, gap);
+            let estimate = track
+                .step(
+                    &frame_of(&rest, solids, index as usize),
+                    Some(&surface),
+                    &settings,
+                )
+                .unwrap();
+            statuses.push(estimate.status);
+            if index == 15 {
+                let (error_m, _) = testing::pose_error(&estimate.object_in_base, &rest);
+                assert!(error_m < 0.005, "{error_m} m off");
+            }
+        }
+        assert!(statuses.contains(&TrackStatus::Carried), "{statuses:?}");
+        assert_eq!(statuses.last(), Some(&TrackStatus::Tracked), "{statuses:?}");
     }
 
     #[test]

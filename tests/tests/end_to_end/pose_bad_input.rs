@@ -64,6 +64,7 @@ async fn track(
         .track(v1::TrackRequest {
             session_id: "s".into(),
             frame: Some(frame),
+            joint_state: None,
         })
         .await
         .map(tonic::Response::into_inner)
@@ -187,6 +188,7 @@ async fn unknown_objects_sessions_and_tracks_are_not_found() {
             .track(v1::TrackRequest {
                 session_id: "nobody".into(),
                 frame: Some(frame),
+                joint_state: None,
             })
             .await,
         Code::NotFound,
@@ -318,6 +320,40 @@ async fn poses_ids_boxes_and_models_are_checked() {
         );
     }
     track(&mut client, good_frame(0.0)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn joints_that_place_the_hand_are_checked() {
+    let server = start_pose_tracker(&[]).await;
+    let mut client = registered(&server).await;
+    let with_joints = |seconds: f64, positions: Vec<f64>| v1::TrackRequest {
+        session_id: "s".into(),
+        frame: Some(good_frame(seconds)),
+        joint_state: Some(v1::JointState {
+            position_rad: positions,
+            velocity_rad_per_sec: Vec::new(),
+        }),
+    };
+    assert_status(
+        client.track(with_joints(0.0, vec![0.0; 5])).await,
+        Code::InvalidArgument,
+        "TrackRequest.joint_state.position_rad",
+    );
+    let mut nan = vec![0.0; 22];
+    nan[17] = f64::NAN;
+    assert_status(
+        client.track(with_joints(0.0, nan)).await,
+        Code::InvalidArgument,
+        "TrackRequest.joint_state.position_rad",
+    );
+    // The hand at the zero configuration is far from the block: tracked.
+    let reply = client
+        .track(with_joints(0.0, vec![0.0; 22]))
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(reply.poses.len(), 1);
+    assert_ne!(reply.poses[0].status, v1::TrackStatus::Carried as i32);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -72,6 +72,7 @@ async fn track(
                 test_time(seconds),
                 NOISE_SIGMA_M,
             )),
+            joint_state: None,
         }),
     )
     .await

@@ -65,6 +65,7 @@ async fn track(
         client.track(v1::TrackRequest {
             session_id: session.into(),
             frame: Some(frame),
+            joint_state: None,
         }),
     )
     .await

@@ -344,7 +344,7 @@ class SimulatedCellService(sim_pb2_grpc.SimulatedCellServicer):
                     max_steps=episode.task.max_steps,
                     objects=object_models(episode.task),
                     initial_poses=_object_poses(cell, now_s),
-                    joint_state=_joint_state(cell),
+                    joint_state=joint_state(cell),
                     camera_in_base=encode_pose(cell.camera_in_base()),
                     sim_time=timestamp(now_s),
                 )
@@ -359,7 +359,7 @@ class SimulatedCellService(sim_pb2_grpc.SimulatedCellServicer):
         def read() -> sim_pb2.ReadJointsReply:
             episode = self._loop.episode()
             return sim_pb2.ReadJointsReply(
-                joint_state=_joint_state(episode.cell),
+                joint_state=joint_state(episode.cell),
                 sim_time=timestamp(self._loop.sim_clock_s(episode)),
                 episode_time_s=episode.cell.time_s - episode.sim_start_s,
             )
@@ -432,7 +432,8 @@ class SimulatedCellService(sim_pb2_grpc.SimulatedCellServicer):
         return self._answer(context, lambda: self._loop.call(evaluate))
 
 
-def _joint_state(cell: Cell) -> types_pb2.JointState:
+def joint_state(cell: Cell) -> types_pb2.JointState:
+    """The cell's joints as the wire carries them (22 values, joint-vector order)."""
     return types_pb2.JointState(
         position_rad=cell.joint_positions().tolist(),
         velocity_rad_per_sec=cell.joint_velocities().tolist(),

@@ -3,7 +3,8 @@ cell's rendered depth while the scripted expert does the task.
 
 The tracker (`cordvip serve pose-tracker`, the service the stack runs with `--sim-poses
 tracked`) is started from each object's true pose, then given one rendered frame per control
-step; each reply is compared with the cell's ground truth. Errors are split by whether the
+step with the robot's joints (so that it can tell the hand from what the hand holds); each
+reply is compared with the cell's ground truth. Errors are split by whether the
 object is still where it started (within `REST_RADIUS_M`) or has been moved (picked, carried,
 dropped): a tracker that follows a resting object but loses a carried one leaves the policy
 an object cloud on the table while the hand holds the object.
@@ -23,7 +24,7 @@ from cordvip.sim.cell import Cell, camera_looking_at_workspace
 from cordvip.sim.demos import free_loopback_port
 from cordvip.sim.evaluate import SERVICES, Child, wait_serving
 from cordvip.sim.expert import ScriptedExpert, observe, step_towards
-from cordvip.sim.server import decode_pose, depth_frame, encode_pose, object_models
+from cordvip.sim.server import decode_pose, depth_frame, encode_pose, joint_state, object_models
 from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
 from cordvip.v1 import pose_tracker_pb2, pose_tracker_pb2_grpc, types_pb2
 
@@ -40,7 +41,8 @@ class ObjectTracking:
     seed: int
     object_id: str
     frames: int
-    tracked_frames: int  # replies with status TRACKED (the others HELD, EXTERNAL or JUMP_FLAGGED)
+    tracked_frames: int  # replies with status TRACKED
+    carried_frames: int  # replies with status CARRIED (the others HELD, EXTERNAL or JUMP_FLAGGED)
     frames_at_rest: int
     mean_mm_at_rest: float | None
     max_mm_at_rest: float | None
@@ -60,7 +62,11 @@ def pose_error(estimate: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
 
 
 def _summary(
-    seed: int, object_id: str, errors: list[tuple[float, float]], moved: list[bool], tracked: int
+    seed: int,
+    object_id: str,
+    errors: list[tuple[float, float]],
+    moved: list[bool],
+    statuses: list[int],
 ) -> ObjectTracking:
     millimetres = np.array([e[0] for e in errors])
     degrees = np.array([e[1] for e in errors])
@@ -75,7 +81,8 @@ def _summary(
         seed=seed,
         object_id=object_id,
         frames=len(errors),
-        tracked_frames=tracked,
+        tracked_frames=statuses.count(types_pb2.TRACK_STATUS_TRACKED),
+        carried_frames=statuses.count(types_pb2.TRACK_STATUS_CARRIED),
         frames_at_rest=int((~moved_mask).sum()),
         mean_mm_at_rest=rest_mean,
         max_mm_at_rest=rest_max,
@@ -112,14 +119,16 @@ def track_episode(
             )
         errors: dict[str, list[tuple[float, float]]] = {object_id: [] for object_id in starts}
         moved: dict[str, list[bool]] = {object_id: [] for object_id in starts}
-        tracked = dict.fromkeys(starts, 0)
+        statuses: dict[str, list[int]] = {object_id: [] for object_id in starts}
         substeps = round(CONTROL_PERIOD_S / cell.model.opt.timestep)
         targets = cell.target()
         for _ in range(task.max_steps):
             depth, _ = cell.render(with_color=False)
             frame = depth_frame(cell, depth, "track-check", cell.time_s)
             reply = stub.Track(
-                pose_tracker_pb2.TrackRequest(session_id=session, frame=frame),
+                pose_tracker_pb2.TrackRequest(
+                    session_id=session, frame=frame, joint_state=joint_state(cell)
+                ),
                 timeout=CALL_TIMEOUT_S,
             )
             for pose in reply.poses:
@@ -128,14 +137,14 @@ def track_episode(
                 errors[pose.object_id].append(pose_error(estimate, truth))
                 distance_m = np.linalg.norm(truth[:3, 3] - starts[pose.object_id][:3, 3])
                 moved[pose.object_id].append(bool(distance_m > REST_RADIUS_M))
-                tracked[pose.object_id] += pose.status == types_pb2.TRACK_STATUS_TRACKED
+                statuses[pose.object_id].append(pose.status)
             action = expert.act(observe(cell))
             if action is None:
                 break
             step_towards(cell, targets, action, substeps)
             targets = action
         return [
-            _summary(seed, object_id, errors[object_id], moved[object_id], tracked[object_id])
+            _summary(seed, object_id, errors[object_id], moved[object_id], statuses[object_id])
             for object_id in starts
         ]
     finally:
@@ -148,13 +157,13 @@ def _mm(value: float | None) -> str:
 
 def markdown_table(rows: Sequence[ObjectTracking]) -> str:
     lines = [
-        "| seed | object | frames | tracked | at rest: frames, mean / max mm"
+        "| seed | object | frames | tracked | carried | at rest: frames, mean / max mm"
         " | moved: frames, mean / max mm | mean / max ° |",
-        "|---|---|---:|---:|---|---|---|",
+        "|---|---|---:|---:|---:|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r.seed} | {r.object_id} | {r.frames} | {r.tracked_frames} |"
+            f"| {r.seed} | {r.object_id} | {r.frames} | {r.tracked_frames} | {r.carried_frames} |"
             f" {r.frames_at_rest}, {_mm(r.mean_mm_at_rest)} / {_mm(r.max_mm_at_rest)} |"
             f" {r.frames_moved}, {_mm(r.mean_mm_moved)} / {_mm(r.max_mm_moved)} |"
             f" {r.mean_deg:.1f} / {r.max_deg:.1f} |"
@@ -187,7 +196,8 @@ def run_track_check(
                 episode = track_episode(stub, task_name, seed, camera_eye_m)
                 for row in episode:
                     log(
-                        f"seed {seed} {row.object_id}: {row.tracked_frames}/{row.frames} tracked;"
+                        f"seed {seed} {row.object_id}: {row.tracked_frames}/{row.frames} tracked,"
+                        f" {row.carried_frames} carried;"
                         f" at rest {_mm(row.mean_mm_at_rest)} mm, moved {_mm(row.mean_mm_moved)} mm"
                     )
                 rows.extend(episode)
