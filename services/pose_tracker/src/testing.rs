@@ -13,9 +13,11 @@
 
 use std::time::{Duration, SystemTime};
 
+use cordvip_geometry::Point;
+use cordvip_geometry::hand_surface::HandSurface;
 use cordvip_geometry::mesh::TriangleMesh;
 use cordvip_geometry::object_cloud::ObjectModel;
-use cordvip_geometry::scene_cloud::{CameraIntrinsics, PixelWindow};
+use cordvip_geometry::scene_cloud::{CameraDepth, CameraIntrinsics, OwnedDepth, PixelWindow};
 use cordvip_proto::convert::encode_pose;
 use cordvip_proto::v1;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
@@ -24,6 +26,8 @@ use parry3d::query::{Ray, RayCast};
 use parry3d::shape::{Cuboid, TriMesh};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+
+use crate::tracker::DepthFrame;
 
 /// The authors' calibrated L515 intrinsics at 640 × 480 (their
 /// `camera2base/intrinsic_matrix.npy`).
@@ -39,6 +43,9 @@ pub const INTRINSICS: CameraIntrinsics = CameraIntrinsics {
 /// Depth units of the frames sent: millimetres in uint16, as the authors'
 /// recordings store them.
 pub const DEPTH_UNIT_M: f64 = 0.001;
+
+/// Depth noise of the decoded test frames: an L515's at half a metre.
+pub const DEPTH_NOISE_SIGMA_M: f64 = 0.0007;
 
 /// Where the objects of the tests sit: on the table (base z = 0) in the
 /// middle of the paper's workspace.
@@ -405,6 +412,103 @@ pub fn occluded_share(
         .filter(|(a, b)| **a > 0.0 && **b < **a - 1e-4)
         .count();
     hidden as f64 / object_pixels.max(1) as f64
+}
+
+/// Samples on the six faces of a box of half-extents `half_m` at
+/// `box_in_base`, about `spacing_m` apart: a hand part's surface.
+pub fn box_surface(
+    half_m: Vector3<f64>,
+    box_in_base: &Isometry3<f64>,
+    spacing_m: f64,
+) -> Vec<Point> {
+    let steps = |h: f64| ((2.0 * h / spacing_m).ceil() as usize).max(1);
+    let mut points = Vec::new();
+    for axis in 0..3 {
+        let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
+        for side in [-1.0, 1.0] {
+            for i in 0..=steps(half_m[u]) {
+                for j in 0..=steps(half_m[v]) {
+                    let mut local = Vector3::zeros();
+                    local[axis] = side * half_m[axis];
+                    local[u] = -half_m[u] + 2.0 * half_m[u] * i as f64 / steps(half_m[u]) as f64;
+                    local[v] = -half_m[v] + 2.0 * half_m[v] * j as f64 / steps(half_m[v]) as f64;
+                    let p = box_in_base * Point3::from(local);
+                    points.push([p.x as f32, p.y as f32, p.z as f32]);
+                }
+            }
+        }
+    }
+    points
+}
+
+/// A gripper around the L-block (its parts placed in the block's
+/// centred frame at the grip): two jaws `gap_m` off the block's end
+/// faces and a 30 cm plate 1.5 cm over its top that hides it from the
+/// test camera. Returns the scene solids and the hand's surface.
+pub fn gripper(hand_in_base: &Isometry3<f64>, gap_m: f64) -> (Vec<SceneSolid>, HandSurface) {
+    let centre = source_from_centre(&l_block()).translation.vector;
+    let part = |x: f64, y: f64, z: f64| {
+        hand_in_base * Isometry3::translation(x - centre.x, y - centre.y, z - centre.z)
+    };
+    let parts = [
+        (
+            Vector3::new(0.005, 0.03, 0.015),
+            part(-0.005 - gap_m, 0.03, 0.015),
+        ),
+        (
+            Vector3::new(0.005, 0.015, 0.015),
+            part(0.085 + gap_m, 0.015, 0.015),
+        ),
+        (Vector3::new(0.15, 0.15, 0.005), part(0.04, 0.03, 0.05)),
+    ];
+    let samples: Vec<Point> = parts
+        .iter()
+        .flat_map(|(half, pose)| box_surface(*half, pose, 0.004))
+        .collect();
+    let solids = parts
+        .iter()
+        .map(|(half, pose)| SceneSolid::cuboid(*half, *pose))
+        .collect();
+    (
+        solids,
+        HandSurface::from_points(*hand_in_base, &samples).unwrap(),
+    )
+}
+
+/// The decoded frame the test camera captures at `time` of the L-block at
+/// `object_in_base` with `hand`, with [`DEPTH_NOISE_SIGMA_M`] of depth noise
+/// (seeded by `noise_seed`).
+pub fn l_block_depth_frame(
+    object_in_base: &Isometry3<f64>,
+    hand: Vec<SceneSolid>,
+    time: SystemTime,
+    noise_seed: u64,
+) -> DepthFrame {
+    let camera = camera_in_base();
+    let depth = render_depth(&l_block_scene(object_in_base, hand), &INTRINSICS, &camera);
+    DepthFrame {
+        camera: CameraDepth {
+            intrinsics: INTRINSICS,
+            camera_in_base: camera,
+            depth: OwnedDepth::Uint16 {
+                data: to_noisy_millimetres(&depth, DEPTH_NOISE_SIGMA_M, noise_seed),
+                unit_m: DEPTH_UNIT_M,
+            },
+        },
+        capture_time: time,
+    }
+}
+
+/// Where the gripper takes the block: up 6 cm and down again while it
+/// slides 10 cm along x and 5 cm along y and turns 40°, `progress` 0..1.
+pub fn carry(rest: &Isometry3<f64>, progress: f64) -> Isometry3<f64> {
+    let eased = 0.5 - 0.5 * (std::f64::consts::PI * progress).cos();
+    let lift = 0.06 * (std::f64::consts::PI * progress).sin();
+    Isometry3::from_parts(
+        Translation3::from(rest.translation.vector + Vector3::new(0.1 * eased, 0.05 * eased, lift)),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 40f64.to_radians() * eased)
+            * rest.rotation,
+    )
 }
 
 /// The L-block as a wire model with id `object_id`.

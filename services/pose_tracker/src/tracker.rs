@@ -690,7 +690,7 @@ fn crop_scene(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testing::{self, SceneSolid};
+    use crate::testing;
     use cordvip_geometry::mesh::MeshOrPoints;
 
     fn plane_model() -> Arc<TrackedModel> {
@@ -764,95 +764,6 @@ mod tests {
         assert_eq!(track.velocity, None);
     }
 
-    /// Samples on the six faces of a box of half-extents `half_m` at
-    /// `box_in_base`, about `spacing_m` apart: a hand part's surface.
-    fn box_surface(
-        half_m: Vector3<f64>,
-        box_in_base: &Isometry3<f64>,
-        spacing_m: f64,
-    ) -> Vec<Point> {
-        let steps = |h: f64| ((2.0 * h / spacing_m).ceil() as usize).max(1);
-        let mut points = Vec::new();
-        for axis in 0..3 {
-            let (u, v) = ((axis + 1) % 3, (axis + 2) % 3);
-            for side in [-1.0, 1.0] {
-                for i in 0..=steps(half_m[u]) {
-                    for j in 0..=steps(half_m[v]) {
-                        let mut local = Vector3::zeros();
-                        local[axis] = side * half_m[axis];
-                        local[u] =
-                            -half_m[u] + 2.0 * half_m[u] * i as f64 / steps(half_m[u]) as f64;
-                        local[v] =
-                            -half_m[v] + 2.0 * half_m[v] * j as f64 / steps(half_m[v]) as f64;
-                        let p = box_in_base * Point3::from(local);
-                        points.push([p.x as f32, p.y as f32, p.z as f32]);
-                    }
-                }
-            }
-        }
-        points
-    }
-
-    /// A gripper around the L-block (its parts placed in the block's
-    /// centred frame at the grip): two jaws `gap_m` off the block's end
-    /// faces and a 30 cm plate 1.5 cm over its top that hides it from the
-    /// test camera. Returns the scene solids and the hand's surface.
-    fn gripper(hand_in_base: &Isometry3<f64>, gap_m: f64) -> (Vec<SceneSolid>, HandSurface) {
-        let centre = testing::source_from_centre(&testing::l_block())
-            .translation
-            .vector;
-        let part = |x: f64, y: f64, z: f64| {
-            hand_in_base * Isometry3::translation(x - centre.x, y - centre.y, z - centre.z)
-        };
-        let parts = [
-            (
-                Vector3::new(0.005, 0.03, 0.015),
-                part(-0.005 - gap_m, 0.03, 0.015),
-            ),
-            (
-                Vector3::new(0.005, 0.015, 0.015),
-                part(0.085 + gap_m, 0.015, 0.015),
-            ),
-            (Vector3::new(0.15, 0.15, 0.005), part(0.04, 0.03, 0.05)),
-        ];
-        let samples: Vec<Point> = parts
-            .iter()
-            .flat_map(|(half, pose)| box_surface(*half, pose, 0.004))
-            .collect();
-        let solids = parts
-            .iter()
-            .map(|(half, pose)| SceneSolid::cuboid(*half, *pose))
-            .collect();
-        (
-            solids,
-            HandSurface::from_points(*hand_in_base, &samples).unwrap(),
-        )
-    }
-
-    fn frame_of(
-        object_in_base: &Isometry3<f64>,
-        hand: Vec<SceneSolid>,
-        index: usize,
-    ) -> DepthFrame {
-        let camera = testing::camera_in_base();
-        let depth = testing::render_depth(
-            &testing::l_block_scene(object_in_base, hand),
-            &testing::INTRINSICS,
-            &camera,
-        );
-        DepthFrame {
-            camera: CameraDepth {
-                intrinsics: testing::INTRINSICS,
-                camera_in_base: camera,
-                depth: cordvip_geometry::scene_cloud::OwnedDepth::Uint16 {
-                    data: testing::to_noisy_millimetres(&depth, 0.0007, index as u64),
-                    unit_m: testing::DEPTH_UNIT_M,
-                },
-            },
-            capture_time: testing::test_time(index as f64 * 0.1),
-        }
-    }
-
     fn l_block_track(start: Isometry3<f64>) -> Track {
         let model = ObjectModel::from_mesh(testing::l_block()).unwrap();
         Track::start(
@@ -863,25 +774,11 @@ mod tests {
         )
     }
 
-    /// Where the gripper takes the block: up 6 cm and down again while it
-    /// slides 10 cm along x and 5 cm along y and turns 40°, `progress` 0..1.
-    fn carry(rest: &Isometry3<f64>, progress: f64) -> Isometry3<f64> {
-        let eased = 0.5 - 0.5 * (std::f64::consts::PI * progress).cos();
-        let lift = 0.06 * (std::f64::consts::PI * progress).sin();
-        Isometry3::from_parts(
-            Translation3::from(
-                rest.translation.vector + Vector3::new(0.1 * eased, 0.05 * eased, lift),
-            ),
-            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 40f64.to_radians() * eased)
-                * rest.rotation,
-        )
-    }
-
     #[test]
     fn a_gripped_object_the_hand_hides_moves_with_the_palm() {
         let settings = settings();
         let rest = testing::resting_pose(0.3);
-        let put_down = carry(&rest, 1.0);
+        let put_down = testing::carry(&rest, 1.0);
         let away = Isometry3::translation(0.6, 0.0, 0.3) * rest;
         let mut track = l_block_track(rest);
         // (object, hand, jaw gap) per frame: the hand away, then over the
@@ -891,7 +788,7 @@ mod tests {
         script.extend((0..3).map(|_| (rest, rest, 0.03)));
         script.push((rest, rest, 0.002));
         script.extend((1..=20).map(|i| {
-            let at = carry(&rest, f64::from(i) / 20.0);
+            let at = testing::carry(&rest, f64::from(i) / 20.0);
             (at, at, 0.002)
         }));
         script.push((put_down, put_down, 0.03));
@@ -901,9 +798,18 @@ mod tests {
         }));
         let mut carried = 0;
         for (index, (object, hand, gap)) in script.iter().enumerate() {
-            let (solids, surface) = gripper(hand, *gap);
+            let (solids, surface) = testing::gripper(hand, *gap);
             let estimate = track
-                .step(&frame_of(object, solids, index), Some(&surface), &settings)
+                .step(
+                    &testing::l_block_depth_frame(
+                        object,
+                        solids,
+                        testing::test_time(index as f64 * 0.1),
+                        index as u64,
+                    ),
+                    Some(&surface),
+                    &settings,
+                )
                 .unwrap();
             let (error_m, _) = testing::pose_error(&estimate.object_in_base, object);
             carried += usize::from(estimate.status == TrackStatus::Carried);
@@ -925,16 +831,21 @@ mod tests {
         let rest = testing::resting_pose(0.3);
         let mut track = l_block_track(rest);
         let mut statuses = Vec::new();
-        for index in 0..16 {
+        for index in 0u32..16 {
             // Gripped from frame 2; from frame 4 the hand slides away
             // without the block, 4 cm a frame.
             let slide = 0.04 * f64::from(index.max(4) - 4);
             let hand = Isometry3::translation(slide, 0.0, 0.0) * rest;
             let gap = if index < 2 { 0.03 } else { 0.002 };
-            let (solids, surface) = gripper(&hand, gap);
+            let (solids, surface) = testing::gripper(&hand, gap);
             let estimate = track
                 .step(
-                    &frame_of(&rest, solids, index as usize),
+                    &testing::l_block_depth_frame(
+                        &rest,
+                        solids,
+                        testing::test_time(f64::from(index) * 0.1),
+                        u64::from(index),
+                    ),
                     Some(&surface),
                     &settings,
                 )
