@@ -64,10 +64,12 @@ pub enum SimPoses {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum BlendArg {
+    /// ACT-style weighted average of overlapping chunks (`--average-decay`):
+    /// in the simulated cell it solved 42 of 50 PickPlace trials where
+    /// `latest` solved 31 (BENCHMARKS.md).
+    Average,
     /// The newest chunk wins from its arrival.
     Latest,
-    /// ACT-style weighted average of overlapping chunks (`--average-decay`).
-    Average,
     /// Each chunk runs its executed steps to the end before the next one
     /// is taken (the authors' runner).
     Commit,
@@ -104,7 +106,7 @@ pub struct EdgeConfig {
     #[arg(long, env = "CORDVIP_EDGE_SERVO_HZ", default_value_t = DEFAULT_SERVO_HZ)]
     pub servo_hz: f64,
     /// How overlapping action chunks combine.
-    #[arg(long, env = "CORDVIP_EDGE_BLEND", value_enum, default_value_t = BlendArg::Latest)]
+    #[arg(long, env = "CORDVIP_EDGE_BLEND", value_enum, default_value_t = BlendArg::Average)]
     pub blend: BlendArg,
     /// For `--blend average`: weight exp(-m·i) for the i-th oldest chunk
     /// (ACT's m; 0 = plain mean, negative favours newer chunks).
@@ -481,7 +483,12 @@ mod tests {
         );
         assert_eq!(config.rate_hz, 5.0);
         assert_eq!(config.servo_hz, 125.0);
-        assert_eq!(config.blend_mode(), BlendMode::Latest);
+        assert_eq!(
+            config.blend_mode(),
+            BlendMode::Average {
+                decay: DEFAULT_AVERAGE_DECAY
+            }
+        );
         assert_eq!(config.watchdog(), Duration::from_secs(1));
         assert_eq!(config.drivers, DriverKind::Kinematic);
         config.validate().unwrap();

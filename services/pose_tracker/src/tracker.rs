@@ -173,7 +173,7 @@ pub enum TrackStatus {
     External,
     /// The refined pose moved faster than the bounds allow; not accepted.
     JumpFlagged,
-    /// Touching the hand and not refined (the fingers hide it): the good
+    /// Gripped by the hand and not refined (the fingers hide it): the good
     /// pose moved with the palm.
     Carried,
 }
@@ -255,6 +255,7 @@ enum Refinement {
     Poor(FitQuality),
 }
 
+/// A refined pose and its fit on the frame.
 struct Fitted {
     object_in_base: Isometry3<f64>,
     fit: FitQuality,
@@ -397,19 +398,19 @@ impl Track {
         let mut predicted_fit = NO_FIT;
         for (index, hypothesis) in hypotheses.iter().enumerate() {
             match crop.refine(&self.model, hypothesis, settings)? {
-                Refinement::Accepted(parts) => {
+                Refinement::Accepted(fitted) => {
                     if accepted
                         .as_ref()
-                        .is_none_or(|(_, best)| parts.fit.inliers > best.fit.inliers)
+                        .is_none_or(|(_, best)| fitted.fit.inliers > best.fit.inliers)
                     {
-                        accepted = Some((index, parts));
+                        accepted = Some((index, fitted));
                     }
                 }
-                Refinement::Jumped(parts) => {
+                Refinement::Jumped(fitted) => {
                     if index == 0 {
-                        predicted_fit = parts.fit;
+                        predicted_fit = fitted.fit;
                     }
-                    jumped.get_or_insert(parts);
+                    jumped.get_or_insert(fitted);
                 }
                 Refinement::Poor(fit) => {
                     if index == 0 {
@@ -606,16 +607,16 @@ impl Crop<'_> {
         } else {
             (0.0, 0.0)
         };
-        let parts = Fitted {
+        let fitted = Fitted {
             object_in_base: refined.object_in_base,
             fit,
         };
         if moved_m > settings.max_speed_m_per_sec * since_secs + slack_m
             || turned_rad > settings.max_angular_speed_rad_per_sec * since_secs + slack_rad
         {
-            return Ok(Refinement::Jumped(parts));
+            return Ok(Refinement::Jumped(fitted));
         }
-        Ok(Refinement::Accepted(parts))
+        Ok(Refinement::Accepted(fitted))
     }
 }
 

@@ -355,9 +355,9 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         "--blend",
         choices=BLENDS,
         default=BLENDS[0],
-        help="the edge agent's --blend: latest (default: the newest chunk wins on arrival),"
-        " average (temporal ensembling) or commit (each chunk runs to its end, as the authors'"
-        " runner executes all of one inference's actions)",
+        help="the edge agent's --blend: average (default: temporal ensembling of the chunks"
+        " that overlap), latest (the newest chunk wins on arrival) or commit (each chunk runs to"
+        " its end, as the authors' runner executes all of one inference's actions)",
     )
 
 

@@ -43,7 +43,7 @@ from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
 
 DEFAULT_TRIALS = 10
 SIM_POSES = ("ground-truth", "tracked")  # the edge agent's --sim-poses values
-BLENDS = ("latest", "average", "commit")  # the edge agent's --blend values; latest its default
+BLENDS = ("average", "latest", "commit")  # the edge agent's --blend values; average its default
 DEFAULT_OUT = Path("eval-results")
 MANIFEST_FILE = "manifest.json"
 # Written beside the bundle by `cordvip-sim make-bundle`: the task it was trained on and the
