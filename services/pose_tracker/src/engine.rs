@@ -68,9 +68,9 @@ type SharedSession = Arc<Mutex<Session>>;
 
 pub struct PoseTrackerEngine {
     settings: TrackerSettings,
-    /// The robot's hand, posed by a Track request's joints.
+    /// The robot's hand, posed by a Track request's joints; its
+    /// `num_points` are the hand surface's samples.
     hand: HandCloudGenerator,
-    hand_samples: usize,
     model_points: usize,
     seed: u64,
     max_objects: usize,
@@ -126,7 +126,6 @@ impl PoseTrackerEngine {
         let engine = PoseTrackerEngine {
             settings,
             hand,
-            hand_samples: config.hand_samples,
             model_points: config.model_points,
             seed: config.seed,
             max_objects: config.max_objects,
@@ -317,7 +316,7 @@ impl PoseTrackerEngine {
             ));
         }
         let hand = joints
-            .map(|joints| HandSurface::new(&self.hand, joints, self.hand_samples))
+            .map(|joints| HandSurface::new(&self.hand, joints, self.hand.config().num_points))
             .transpose()
             .map_err(|e| EngineError::geometry("TrackRequest.joint_state", e))?;
         let settings = &self.settings;

@@ -337,6 +337,18 @@ impl Track {
         hand: Option<&HandSurface>,
         settings: &TrackerSettings,
     ) -> Result<PoseEstimate, GeometryError> {
+        let estimate = self.answer(frame, hand, settings)?;
+        self.note_hand(hand, settings);
+        Ok(estimate)
+    }
+
+    /// [`Track::step`] but for remembering the hand.
+    fn answer(
+        &mut self,
+        frame: &DepthFrame,
+        hand: Option<&HandSurface>,
+        settings: &TrackerSettings,
+    ) -> Result<PoseEstimate, GeometryError> {
         let window = self.first_frame_box.take();
         let crop = Crop {
             frame,
@@ -356,7 +368,6 @@ impl Track {
                         settings.icp.inlier_distance_m,
                     )
                 });
-            self.note_hand(hand, settings);
             return Ok(self.held(TrackStatus::External, fit));
         }
         let carried = match (hand, self.in_hand, self.palm_at_good) {
@@ -441,7 +452,6 @@ impl Track {
             self.given = false;
             self.tracking = true;
             self.left_at = None;
-            self.note_hand(hand, settings);
             return Ok(self.estimate(TrackStatus::Tracked, refined.fit));
         }
         if let Some(carried) = carried {
@@ -453,10 +463,8 @@ impl Track {
             self.velocity = None;
             self.given = false;
             self.tracking = false;
-            self.note_hand(hand, settings);
             return Ok(self.estimate(TrackStatus::Carried, predicted_fit));
         }
-        self.note_hand(hand, settings);
         if let Some(flagged) = jumped {
             self.velocity = None;
             self.tracking = false;
