@@ -104,7 +104,13 @@ impl Gateway {
                 encoder.model_id, policy.model_id
             )));
         }
-        let needs = ModelNeeds::new(encoder)?;
+        // The DDIM step count is the policy's to choose (`--ddim-steps`);
+        // replicas of one model may differ in it, and the first one's is told.
+        let info = v1::ModelInfo {
+            ddim_steps: policy.ddim_steps,
+            ..encoder
+        };
+        let needs = ModelNeeds::new(info)?;
         for replica in encoders.iter().chain(&policies) {
             replica.admit();
         }

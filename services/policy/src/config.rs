@@ -56,6 +56,12 @@ pub struct PolicyConfig {
     #[arg(long, env = "CORDVIP_POLICY_MAX_QUEUE", default_value_t = DEFAULT_MAX_QUEUE,
           value_parser = at_least_one)]
     pub max_queue: usize,
+    /// DDIM steps per prediction, in place of the bundle's
+    /// `scheduler.num_inference_steps` (1 to its num_train_timesteps). More
+    /// steps follow the trained denoising process more closely and cost one
+    /// denoiser call each. Default: the bundle's.
+    #[arg(long, env = "CORDVIP_POLICY_DDIM_STEPS", value_name = "N", value_parser = at_least_one)]
+    pub ddim_steps: Option<usize>,
 }
 
 impl PolicyConfig {

@@ -39,7 +39,13 @@ pub const TELEMETRY_NAME: &str = "cordvip-policy";
 /// Loads the bundle's policy graphs and runs one warm-up prediction (the first
 /// ONNX run allocates and plans; no caller should pay for it).
 pub fn load_engine(config: &PolicyConfig) -> Result<PolicyEngine, PolicyError> {
-    let bundle = Bundle::load_graphs(&config.bundle, &config.runtime(), &PolicyEngine::GRAPHS)?;
+    let mut bundle = Bundle::load_graphs(&config.bundle, &config.runtime(), &PolicyEngine::GRAPHS)?;
+    if let Some(steps) = config.ddim_steps {
+        bundle.manifest.scheduler.num_inference_steps = steps;
+        bundle.manifest.validate().map_err(|(key, reason)| {
+            PolicyError::Setup(format!("--ddim-steps {steps}: {key} {reason}"))
+        })?;
+    }
     let mut engine = PolicyEngine::new(bundle)?;
     let _span = tracing::info_span!("warm_up").entered();
     let warm_up = PredictInput {

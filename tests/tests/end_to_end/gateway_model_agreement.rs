@@ -1,13 +1,14 @@
 //! A gateway serves one model: while its policy replicas serve different
 //! bundles it stays NOT_SERVING, and a step is refused as UNAVAILABLE with
-//! both replicas and their models named.
+//! both replicas and their models named. The DDIM step count it tells is
+//! its policy's.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::time::Duration;
 
 use cordvip_bundle::testing::{TinySpec, runtime_or_skip, write_manifest};
-use cordvip_e2e::stack::{observation, spawn_gateway_over};
+use cordvip_e2e::stack::{observation, spawn_gateway_over, start_gateway_over};
 use cordvip_e2e::{PointCloudServer, model_flags, start_encoder, start_policy, tiny_bundle};
 use cordvip_proto::v1;
 use cordvip_proto::v1::gateway_client::GatewayClient;
@@ -79,4 +80,42 @@ async fn policy_replicas_of_different_models_keep_the_gateway_not_serving() {
     ] {
         assert!(message.contains(&named), "{named} not in {message}");
     }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_gateway_tells_the_ddim_steps_its_policy_runs() {
+    let Some(runtime) = runtime_or_skip() else {
+        return;
+    };
+    let bundle = tiny_bundle(&TinySpec::default());
+    let pointcloud = PointCloudServer::start(&[]).await;
+    let encoder = start_encoder(&model_flags(bundle.path(), &runtime, &[])).await;
+    let policy = start_policy(&model_flags(
+        bundle.path(),
+        &runtime,
+        &["--ddim-steps", "25"],
+    ))
+    .await;
+    let flags: Vec<String> = [
+        "--pointcloud",
+        &pointcloud.addr.to_string(),
+        "--encoder",
+        &encoder.addr.to_string(),
+        "--policy",
+        &policy.addr.to_string(),
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let gateway = start_gateway_over(&flags, ClientTransport::plaintext()).await;
+    let info = GatewayClient::new(gateway.channel().await)
+        .model_info(v1::ModelInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    // The encoder reads 10 from the same manifest.
+    assert_eq!(
+        (info.model_id.as_str(), info.ddim_steps),
+        ("tiny-test-0001", 25)
+    );
 }

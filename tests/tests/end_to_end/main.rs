@@ -17,6 +17,7 @@ mod encoder_round_trip;
 mod gateway_auth;
 mod gateway_bad_input;
 mod gateway_balancing;
+mod gateway_forwards_joints;
 mod gateway_late_replica;
 mod gateway_model_agreement;
 mod gateway_pose_track_start;

@@ -34,7 +34,32 @@ async fn a_bundle_from_a_newer_writer_is_refused_at_start() {
     let newer = format!("\"schema_version\": {}", SCHEMA_VERSION + 1);
     assert!(text.contains(&current), "{text}");
     std::fs::write(&path, text.replace(&current, &newer)).unwrap();
-    let flags = model_flags(bundle.path(), &runtime, &[]);
+    let error = policy_refusal(model_flags(bundle.path(), &runtime, &[])).await;
+    assert!(
+        error.contains(&format!(
+            "schema_version {} is not supported",
+            SCHEMA_VERSION + 1
+        )),
+        "{error}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn more_ddim_steps_than_training_had_are_refused_at_start() {
+    let Some(runtime) = runtime_or_skip() else {
+        return;
+    };
+    let bundle = tiny_bundle(&TinySpec::default());
+    let flags = model_flags(bundle.path(), &runtime, &["--ddim-steps", "101"]);
+    let error = policy_refusal(flags).await;
+    assert!(
+        error.contains("--ddim-steps 101: scheduler.num_inference_steps must be in 1..=100"),
+        "{error}"
+    );
+}
+
+/// What the policy service says when it refuses to start with `flags`.
+async fn policy_refusal(flags: Vec<String>) -> String {
     let config = PolicyFlags::try_parse_from(std::iter::once("policy".to_owned()).chain(flags))
         .unwrap()
         .config;
@@ -43,17 +68,11 @@ async fn a_bundle_from_a_newer_writer_is_refused_at_start() {
     let serving = cordvip_policy::serve(listener, config, std::future::pending());
     let error = tokio::time::timeout(std::time::Duration::from_secs(60), serving)
         .await
-        .expect("the policy service started on a bundle it must refuse")
+        .expect("the policy service started where it must refuse")
         .unwrap_err()
         .to_string();
     assert!(error.contains("policy service cannot start"), "{error}");
-    assert!(
-        error.contains(&format!(
-            "schema_version {} is not supported",
-            SCHEMA_VERSION + 1
-        )),
-        "{error}"
-    );
+    error
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -1,9 +1,11 @@
 //! The policy service over a real (tiny, Rust-written) bundle: Predict runs
 //! 10 DDIM steps through denoiser.onnx and unnormalizes; the numbers equal
-//! a Rust reference of the same loop; a seed always gives the same actions.
+//! a Rust reference of the same loop; a seed always gives the same actions;
+//! `--ddim-steps` replaces the bundle's step count.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+use cordvip_bundle::Manifest;
 use cordvip_bundle::testing::{TinySpec, reference_denoiser, runtime_or_skip};
 use cordvip_e2e::{model_flags, start_policy, tiny_bundle};
 use cordvip_policy::ddim::Ddim;
@@ -15,6 +17,32 @@ fn condition(dim: usize, phase: f32) -> Vec<f32> {
     (0..dim)
         .map(|i| (i as f32 * 0.3 + phase).sin() * 0.5)
         .collect()
+}
+
+fn fixed_noise(len: usize) -> Vec<f32> {
+    (0..len)
+        .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
+        .collect()
+}
+
+/// The DDIM loop of `manifest`'s scheduler over the reference denoiser,
+/// unnormalized: what the service must answer for this noise and condition.
+fn reference_actions(manifest: &Manifest, noise: &[f32], condition: &[f32]) -> Vec<f32> {
+    let ddim = Ddim::new(&manifest.scheduler).unwrap();
+    let mut sample = noise.to_vec();
+    for &t in ddim.timesteps() {
+        let prediction = reference_denoiser(&sample, t, condition);
+        ddim.step(&prediction, t, &mut sample);
+    }
+    manifest.normalizer.joint_action.unnormalize(&mut sample);
+    sample
+}
+
+fn assert_close(got: &[f32], want: &[f32]) {
+    assert_eq!(got.len(), want.len());
+    for (got, want) in got.iter().zip(want) {
+        assert!((got - want).abs() < 1e-4, "{got} vs {want}");
+    }
 }
 
 fn predict_request(condition: &[f32], seed: u64) -> v1::PredictRequest {
@@ -49,9 +77,7 @@ async fn predict_runs_the_ddim_loop_and_unnormalizes() {
 
     // Given initial noise: compare with the loop computed here.
     let cond = condition(spec.condition_dim(), 0.0);
-    let noise: Vec<f32> = (0..spec.horizon * 22)
-        .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
-        .collect();
+    let noise = fixed_noise(spec.horizon * 22);
     let reply = client
         .predict(v1::PredictRequest {
             initial_noise: Some(encode_f32(&[spec.horizon, 22], &noise)),
@@ -60,18 +86,12 @@ async fn predict_runs_the_ddim_loop_and_unnormalizes() {
         .await
         .unwrap()
         .into_inner();
-    let ddim = Ddim::new(&manifest.scheduler).unwrap();
-    let mut sample = noise.clone();
-    for &t in ddim.timesteps() {
-        let prediction = reference_denoiser(&sample, t, &cond);
-        ddim.step(&prediction, t, &mut sample);
-    }
-    manifest.normalizer.joint_action.unnormalize(&mut sample);
     let actions = Tensor::decode("actions", reply.action_prediction.as_ref()).unwrap();
     assert_eq!(actions.shape, [spec.horizon, 22]);
-    for (got, want) in actions.values.iter().zip(&sample) {
-        assert!((got - want).abs() < 1e-4, "{got} vs {want}");
-    }
+    assert_close(
+        &actions.values,
+        &reference_actions(&manifest, &noise, &cond),
+    );
     assert_eq!(reply.execute_from, 1);
     assert_eq!(reply.execute_count, 4);
     assert_eq!(reply.batch_size, 1);
@@ -111,5 +131,49 @@ async fn predict_runs_the_ddim_loop_and_unnormalizes() {
         .into_inner();
     assert_eq!(a.action_prediction, b.action_prediction);
     assert_ne!(a.action_prediction, c.action_prediction);
+    server.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ddim_steps_flag_replaces_the_bundles_step_count() {
+    let Some(runtime) = runtime_or_skip() else {
+        return;
+    };
+    let spec = TinySpec::default();
+    let bundle = tiny_bundle(&spec);
+    let flags = model_flags(bundle.path(), &runtime, &["--ddim-steps", "20"]);
+    let server = start_policy(&flags).await;
+    let mut client = PolicyServiceClient::new(server.channel().await);
+
+    let info = client
+        .model_info(v1::ModelInfoRequest {})
+        .await
+        .unwrap()
+        .into_inner();
+    assert_eq!(info.ddim_steps, 20);
+
+    let cond = condition(spec.condition_dim(), 0.3);
+    let noise = fixed_noise(spec.horizon * 22);
+    let reply = client
+        .predict(v1::PredictRequest {
+            initial_noise: Some(encode_f32(&[spec.horizon, 22], &noise)),
+            ..predict_request(&cond, 0)
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let actions = Tensor::decode("actions", reply.action_prediction.as_ref()).unwrap();
+    let mut twenty_steps = spec.manifest();
+    twenty_steps.scheduler.num_inference_steps = 20;
+    let want = reference_actions(&twenty_steps, &noise, &cond);
+    assert_close(&actions.values, &want);
+    // The bundle's own 10 steps give other actions: the flag took effect.
+    let ten_steps = reference_actions(&spec.manifest(), &noise, &cond);
+    assert!(
+        want.iter()
+            .zip(&ten_steps)
+            .any(|(a, b)| (a - b).abs() > 1e-3),
+        "20 and 10 DDIM steps gave the same actions"
+    );
     server.stop().await.unwrap();
 }

@@ -359,6 +359,14 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         " that overlap), latest (the newest chunk wins on arrival) or commit (each chunk runs to"
         " its end, as the authors' runner executes all of one inference's actions)",
     )
+    evaluation.add_argument(
+        "--ddim-steps",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="DDIM steps per prediction in the policy service (its --ddim-steps; default: the"
+        " bundle's scheduler.num_inference_steps)",
+    )
 
 
 def serve(args: argparse.Namespace) -> int:

@@ -162,6 +162,8 @@ class EvalOptions:
     sim_poses: str = SIM_POSES[0]
     # The edge's --blend: how the chunks that answer successive observations combine.
     blend: str = BLENDS[0]
+    # The policy service's --ddim-steps; None keeps the bundle's scheduler.num_inference_steps.
+    ddim_steps: int | None = None
 
     @property
     def tracks_poses(self) -> bool:
@@ -253,6 +255,7 @@ def options_from_args(args: argparse.Namespace) -> EvalOptions:
         camera_eye_m=args.camera_eye,
         sim_poses=args.sim_poses,
         blend=args.blend,
+        ddim_steps=args.ddim_steps,
     )
 
 
@@ -464,6 +467,7 @@ def write_results(
         "camera_moved": options.camera_eye_m != DEFAULT_CAMERA_EYE_M,
         "sim_poses": options.sim_poses,
         "blend": options.blend,
+        "ddim_steps": options.ddim_steps,
         "methods": [
             {
                 "name": m.name,
@@ -611,17 +615,23 @@ class Stack:
 
 @contextmanager
 def served_stack(
-    binary: Path, method: Method, log_dir: Path, track_poses: bool = False
+    binary: Path,
+    method: Method,
+    log_dir: Path,
+    track_poses: bool = False,
+    ddim_steps: int | None = None,
 ) -> Iterator[Stack]:
     """The four services of `method` (five with `track_poses`: the pose tracker too) on free
-    loopback ports, each SERVING; stopped on exit, the gateway first."""
+    loopback ports, each SERVING; stopped on exit, the gateway first. `ddim_steps` replaces
+    the bundle's DDIM step count in the policy service."""
     address = {name: f"127.0.0.1:{free_loopback_port()}" for name in SERVICES}
     bundle = method.bundle.resolve()
     commands = {
         "pointcloud": [binary, "serve", "pointcloud", "--listen", address["pointcloud"]],
         "pose_tracker": [binary, "serve", "pose-tracker", "--listen", address["pose_tracker"]],
         "encoder": [binary, "serve", "encoder", "--listen", address["encoder"], "--bundle", bundle],
-        "policy": [binary, "serve", "policy", "--listen", address["policy"], "--bundle", bundle],
+        "policy": [binary, "serve", "policy", "--listen", address["policy"], "--bundle", bundle,
+                   *(["--ddim-steps", str(ddim_steps)] if ddim_steps is not None else [])],
         "gateway": [
             binary, "serve", "gateway", "--listen", address["gateway"],
             "--pointcloud", address["pointcloud"], "--encoder", address["encoder"],
@@ -749,7 +759,9 @@ def evaluate_method(
     progress.note(f"{method.name}: starting the stack on {method.bundle}")
     results = []
     logs, reports = options.out / "logs" / method.name, options.out / "reports" / method.name
-    with served_stack(options.binary, method, logs, options.tracks_poses) as stack:
+    with served_stack(
+        options.binary, method, logs, options.tracks_poses, options.ddim_steps
+    ) as stack:
         for task in method.tasks:
             episodes = []
             for seed in options.seeds:
