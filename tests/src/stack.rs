@@ -60,6 +60,8 @@ pub struct Stack<Model = TinySpec> {
 
 /// The object every stack test registers.
 pub const CUP: &str = "cup";
+/// The object id of the pose-tracking stack tests' L-block.
+pub const L_BLOCK: &str = "l_block";
 
 /// TLS of a whole test stack: every server (stages and gateway) gets
 /// `server_flags` (`--tls-cert`, `--tls-key`, ...) and the tests reach each
@@ -339,6 +341,42 @@ pub fn observation(session: &str, seq: u64, q: f64, cup_x: f64) -> v1::Observati
             object_in_base: Some(encode_pose(&pose)),
             ..Default::default()
         }],
+        ..Default::default()
+    }
+}
+
+/// A step of session `session` whose one depth frame shows the L-block
+/// (`cordvip_pose_tracker::testing`) at `block_in_base`, captured at
+/// `seq / 10` s, with the robot at `joints_rad`; its pose is given as well
+/// when `give_pose`, so the pose tracker is asked only for a frame without.
+pub fn l_block_observation(
+    session: &str,
+    seq: u64,
+    block_in_base: &Isometry3<f64>,
+    joints_rad: Vec<f64>,
+    give_pose: bool,
+) -> v1::Observation {
+    use cordvip_pose_tracker::testing::{encode_time, l_block_frame, test_time};
+    let time = test_time(seq as f64 / 10.0);
+    v1::Observation {
+        session_id: session.into(),
+        episode_id: "episode-1".into(),
+        seq,
+        capture_time: Some(encode_time(time)),
+        joint_state: Some(v1::JointState {
+            position_rad: joints_rad,
+            velocity_rad_per_sec: Vec::new(),
+        }),
+        rgbd: vec![l_block_frame(block_in_base, Vec::new(), time, 0.0005)],
+        object_poses: if give_pose {
+            vec![v1::ObjectPose {
+                object_id: L_BLOCK.into(),
+                object_in_base: Some(encode_pose(block_in_base)),
+                ..Default::default()
+            }]
+        } else {
+            Vec::new()
+        },
         ..Default::default()
     }
 }

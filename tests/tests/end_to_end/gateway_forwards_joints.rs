@@ -8,12 +8,9 @@
 use std::sync::{Arc, Mutex};
 
 use cordvip_bundle::testing::runtime_or_skip;
-use cordvip_e2e::stack::Stack;
+use cordvip_e2e::stack::{L_BLOCK, Stack, l_block_observation};
 use cordvip_e2e::start_pose_tracker;
-use cordvip_pose_tracker::testing::{
-    encode_time, l_block_frame, l_block_model, resting_pose, test_time,
-};
-use cordvip_proto::convert::encode_pose;
+use cordvip_pose_tracker::testing::{l_block_model, resting_pose};
 use cordvip_proto::v1;
 use cordvip_proto::v1::pose_tracker_service_client::PoseTrackerServiceClient;
 use cordvip_proto::v1::pose_tracker_service_server::{
@@ -21,8 +18,6 @@ use cordvip_proto::v1::pose_tracker_service_server::{
 };
 use tonic::transport::Channel;
 use tonic::{Request, Response, Status, Streaming};
-
-const BLOCK: &str = "l_block";
 
 /// Forwards every call to the real tracker and keeps the joints of each
 /// Track request. Written here because only this test needs to see the
@@ -86,29 +81,7 @@ fn joints_at(seq: u64) -> Vec<f64> {
 }
 
 fn observation(seq: u64, with_pose: bool) -> v1::Observation {
-    let pose = resting_pose(0.0);
-    let time = test_time(seq as f64 / 10.0);
-    v1::Observation {
-        session_id: "joints".into(),
-        episode_id: "episode-1".into(),
-        seq,
-        capture_time: Some(encode_time(time)),
-        joint_state: Some(v1::JointState {
-            position_rad: joints_at(seq),
-            velocity_rad_per_sec: Vec::new(),
-        }),
-        rgbd: vec![l_block_frame(&pose, Vec::new(), time, 0.0005)],
-        object_poses: if with_pose {
-            vec![v1::ObjectPose {
-                object_id: BLOCK.into(),
-                object_in_base: Some(encode_pose(&pose)),
-                ..Default::default()
-            }]
-        } else {
-            Vec::new()
-        },
-        ..Default::default()
-    }
+    l_block_observation("joints", seq, &resting_pose(0.0), joints_at(seq), with_pose)
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -133,7 +106,7 @@ async fn each_tracked_frame_reaches_the_tracker_with_its_joints() {
     let mut gateway = stack.client().await;
     gateway
         .register_object(v1::RegisterObjectRequest {
-            model: Some(l_block_model(BLOCK)),
+            model: Some(l_block_model(L_BLOCK)),
         })
         .await
         .expect("register the block");

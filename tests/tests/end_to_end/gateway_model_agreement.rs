@@ -9,7 +9,9 @@ use std::time::Duration;
 
 use cordvip_bundle::testing::{TinySpec, runtime_or_skip, write_manifest};
 use cordvip_e2e::stack::{observation, spawn_gateway_over, start_gateway_over};
-use cordvip_e2e::{PointCloudServer, model_flags, start_encoder, start_policy, tiny_bundle};
+use cordvip_e2e::{
+    PointCloudServer, TestServer, model_flags, start_encoder, start_policy, tiny_bundle,
+};
 use cordvip_proto::v1;
 use cordvip_proto::v1::gateway_client::GatewayClient;
 use cordvip_rpc::ClientTransport;
@@ -32,19 +34,12 @@ async fn policy_replicas_of_different_models_keep_the_gateway_not_serving() {
     let encoder = start_encoder(&model_flags(bundle.path(), &runtime, &[])).await;
     let same = start_policy(&model_flags(bundle.path(), &runtime, &[])).await;
     let different = start_policy(&model_flags(other_bundle.path(), &runtime, &[])).await;
-    let flags: Vec<String> = [
-        "--pointcloud",
-        &pointcloud.addr.to_string(),
-        "--encoder",
-        &encoder.addr.to_string(),
-        "--policy",
+    let mut flags = backend_flags(
+        &pointcloud,
+        &encoder,
         &format!("{},{}", same.addr, different.addr),
-        "--discovery-refresh-secs",
-        "0.2",
-    ]
-    .iter()
-    .map(|s| (*s).to_owned())
-    .collect();
+    );
+    flags.extend(["--discovery-refresh-secs".to_owned(), "0.2".to_owned()]);
     let gateway = spawn_gateway_over(&flags, ClientTransport::plaintext()).await;
 
     // Give warm-up several rounds: it must keep refusing, not give in.
@@ -96,17 +91,7 @@ async fn the_gateway_tells_the_ddim_steps_its_policy_runs() {
         &["--ddim-steps", "25"],
     ))
     .await;
-    let flags: Vec<String> = [
-        "--pointcloud",
-        &pointcloud.addr.to_string(),
-        "--encoder",
-        &encoder.addr.to_string(),
-        "--policy",
-        &policy.addr.to_string(),
-    ]
-    .iter()
-    .map(|s| (*s).to_owned())
-    .collect();
+    let flags = backend_flags(&pointcloud, &encoder, &policy.addr.to_string());
     let gateway = start_gateway_over(&flags, ClientTransport::plaintext()).await;
     let info = GatewayClient::new(gateway.channel().await)
         .model_info(v1::ModelInfoRequest {})
@@ -118,4 +103,21 @@ async fn the_gateway_tells_the_ddim_steps_its_policy_runs() {
         (info.model_id.as_str(), info.ddim_steps),
         ("tiny-test-0001", 25)
     );
+}
+
+/// The gateway's flags naming its backends; `policies` is the comma-joined
+/// list of policy replicas.
+fn backend_flags(
+    pointcloud: &PointCloudServer,
+    encoder: &TestServer<cordvip_encoder::ServeError>,
+    policies: &str,
+) -> Vec<String> {
+    vec![
+        "--pointcloud".to_owned(),
+        pointcloud.addr.to_string(),
+        "--encoder".to_owned(),
+        encoder.addr.to_string(),
+        "--policy".to_owned(),
+        policies.to_owned(),
+    ]
 }

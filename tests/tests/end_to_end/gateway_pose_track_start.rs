@@ -7,16 +7,13 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use cordvip_bundle::testing::runtime_or_skip;
-use cordvip_e2e::stack::Stack;
+use cordvip_e2e::stack::{L_BLOCK, Stack, l_block_observation};
 use cordvip_e2e::start_pose_tracker;
-use cordvip_pose_tracker::testing::{l_block_frame, l_block_model, resting_pose, test_time};
-use cordvip_proto::convert::encode_pose;
+use cordvip_pose_tracker::testing::{l_block_model, resting_pose};
 use cordvip_proto::v1;
 use cordvip_proto::v1::gateway_client::GatewayClient;
 use nalgebra::{Isometry3, Translation3};
 use tonic::transport::Channel;
-
-const BLOCK: &str = "l_block";
 
 /// The block 3 mm further along x at each step, well inside the tracker's
 /// velocity bound.
@@ -25,29 +22,8 @@ fn block_at(seq: u64) -> Isometry3<f64> {
 }
 
 fn observation(session: &str, seq: u64, with_poses: bool) -> v1::Observation {
-    let pose = block_at(seq);
-    let time = test_time(seq as f64 / 10.0);
-    v1::Observation {
-        session_id: session.into(),
-        episode_id: "episode-1".into(),
-        seq,
-        capture_time: Some(cordvip_pose_tracker::testing::encode_time(time)),
-        joint_state: Some(v1::JointState {
-            position_rad: vec![0.05; cordvip_proto::JOINT_COUNT],
-            velocity_rad_per_sec: Vec::new(),
-        }),
-        rgbd: vec![l_block_frame(&pose, Vec::new(), time, 0.0005)],
-        object_poses: if with_poses {
-            vec![v1::ObjectPose {
-                object_id: BLOCK.into(),
-                object_in_base: Some(encode_pose(&pose)),
-                ..Default::default()
-            }]
-        } else {
-            Vec::new()
-        },
-        ..Default::default()
-    }
+    let joints = vec![0.05; cordvip_proto::JOINT_COUNT];
+    l_block_observation(session, seq, &block_at(seq), joints, with_poses)
 }
 
 /// The pose-tracker stages of one step: (track starts, tracked frames).
@@ -76,7 +52,7 @@ async fn given_poses_start_the_tracks_only_when_depth_comes_alone() {
     let mut gateway = stack.client().await;
     gateway
         .register_object(v1::RegisterObjectRequest {
-            model: Some(l_block_model(BLOCK)),
+            model: Some(l_block_model(L_BLOCK)),
         })
         .await
         .expect("register the block");

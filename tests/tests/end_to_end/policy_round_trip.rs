@@ -12,6 +12,7 @@ use cordvip_policy::ddim::Ddim;
 use cordvip_proto::convert::{Tensor, encode_f32};
 use cordvip_proto::v1;
 use cordvip_proto::v1::policy_service_client::PolicyServiceClient;
+use tonic::transport::Channel;
 
 fn condition(dim: usize, phase: f32) -> Vec<f32> {
     (0..dim)
@@ -43,6 +44,26 @@ fn assert_close(got: &[f32], want: &[f32]) {
     for (got, want) in got.iter().zip(want) {
         assert!((got - want).abs() < 1e-4, "{got} vs {want}");
     }
+}
+
+/// Predict from the given initial noise (`horizon x 22`): the reply and
+/// its decoded actions.
+async fn predict_from(
+    client: &mut PolicyServiceClient<Channel>,
+    condition: &[f32],
+    noise: &[f32],
+    horizon: usize,
+) -> (v1::PredictReply, Tensor) {
+    let reply = client
+        .predict(v1::PredictRequest {
+            initial_noise: Some(encode_f32(&[horizon, 22], noise)),
+            ..predict_request(condition, 0)
+        })
+        .await
+        .unwrap()
+        .into_inner();
+    let actions = Tensor::decode("actions", reply.action_prediction.as_ref()).unwrap();
+    (reply, actions)
 }
 
 fn predict_request(condition: &[f32], seed: u64) -> v1::PredictRequest {
@@ -78,15 +99,7 @@ async fn predict_runs_the_ddim_loop_and_unnormalizes() {
     // Given initial noise: compare with the loop computed here.
     let cond = condition(spec.condition_dim(), 0.0);
     let noise = fixed_noise(spec.horizon * 22);
-    let reply = client
-        .predict(v1::PredictRequest {
-            initial_noise: Some(encode_f32(&[spec.horizon, 22], &noise)),
-            ..predict_request(&cond, 0)
-        })
-        .await
-        .unwrap()
-        .into_inner();
-    let actions = Tensor::decode("actions", reply.action_prediction.as_ref()).unwrap();
+    let (reply, actions) = predict_from(&mut client, &cond, &noise, spec.horizon).await;
     assert_eq!(actions.shape, [spec.horizon, 22]);
     assert_close(
         &actions.values,
@@ -154,15 +167,7 @@ async fn ddim_steps_flag_replaces_the_bundles_step_count() {
 
     let cond = condition(spec.condition_dim(), 0.3);
     let noise = fixed_noise(spec.horizon * 22);
-    let reply = client
-        .predict(v1::PredictRequest {
-            initial_noise: Some(encode_f32(&[spec.horizon, 22], &noise)),
-            ..predict_request(&cond, 0)
-        })
-        .await
-        .unwrap()
-        .into_inner();
-    let actions = Tensor::decode("actions", reply.action_prediction.as_ref()).unwrap();
+    let (_, actions) = predict_from(&mut client, &cond, &noise, spec.horizon).await;
     let mut twenty_steps = spec.manifest();
     twenty_steps.scheduler.num_inference_steps = 20;
     let want = reference_actions(&twenty_steps, &noise, &cond);
