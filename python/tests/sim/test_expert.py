@@ -82,3 +82,15 @@ def test_demo_goes_through_the_training_layout(demo, tmp_path: Path):
     assert read.n_episodes == 1
     for key, values in data.items():
         np.testing.assert_allclose(read.arrays[key], values, rtol=1e-6, atol=1e-6)
+
+
+def test_an_aim_error_is_shown_to_the_expert_and_not_recorded(demo, ik):
+    # 8 cm across the finger row is more than the grasp can take: the hand closes beside the
+    # toy.
+    missed = run_episode("pickplace", 1, ik, aim_error_m=np.array([0.08, 0.0, 0.0]))
+    assert not missed.success, missed.measures
+    np.testing.assert_allclose(
+        missed.object_poses["toy"][0], demo.object_poses["toy"][0], rtol=0, atol=1e-9
+    )
+    # The hand went where it was shown the toy, not where the toy is.
+    assert not np.allclose(missed.commanded[20], demo.commanded[20], atol=1e-3)

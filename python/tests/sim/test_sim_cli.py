@@ -20,6 +20,14 @@ def test_expert_prints_the_success_rate(capsys):
     assert "flipcup: 1/1 = 100.0% success" in out
 
 
+def test_expert_aims_off_by_the_aim_error(capsys):
+    argv = ["expert", "--task", "pickplace", "--seeds", "1", "--first-seed", "1"]
+    assert main([*argv, "--aim-error=0.08,0,0"]) == 0
+    out = capsys.readouterr().out
+    assert "pickplace seed 1: FAILURE" in out
+    assert "pickplace: 0/1 = 0.0% success" in out
+
+
 def test_render_writes_both_images(tmp_path: Path):
     assert main(["render", "--task", "pickplace", "--out", str(tmp_path / "look")]) == 0
     for suffix in ("-rgb.png", "-depth.png"):
@@ -31,6 +39,9 @@ def test_bad_flags_are_refused(capsys):
     with pytest.raises(SystemExit):
         main(["render", "--image-size", "0x3"])
     assert "positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["expert", "--aim-error=0.01,0"])
+    assert "three finite numbers DX,DY,DZ" in capsys.readouterr().err
 
 
 def test_serve_answers_and_stops_on_sigterm():

@@ -3,6 +3,7 @@
 cordvip-sim serve  [--listen 127.0.0.1:50060] [--real-time-factor 1.0]
                    [--expert-gateway 127.0.0.1:50050 [--expert-pointcloud 127.0.0.1:50051]]
 cordvip-sim expert [--task pickplace|flipcup|all] [--seeds 40] [--first-seed 0]
+                   [--aim-error=DX,DY,DZ]
 cordvip-sim render --task flipcup --seed 0 --out look   # look-rgb.png, look-depth.png
 cordvip-sim make-bundle --task pickplace --demos 40 --out DIR [--preset small] [--steps 1000]
 cordvip-sim eval --bundle NAME=DIR [--bundle ...] [--task pickplace] [--trials 10] [--seed 0]
@@ -77,20 +78,29 @@ def positive_float(text: str) -> float:
     return value
 
 
-def camera_eye(text: str) -> tuple[float, float, float]:
+def three_metres(text: str, names: str) -> tuple[float, float, float]:
     try:
-        eye = tuple(float(v) for v in text.split(","))
+        values = tuple(float(v) for v in text.split(","))
     except ValueError as err:
-        raise argparse.ArgumentTypeError(f"expected X,Y,Z in metres, got {text!r}") from err
-    if len(eye) != 3 or not all(np.isfinite(eye)):
-        raise argparse.ArgumentTypeError(f"expected three finite numbers X,Y,Z, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {names} in metres, got {text!r}") from err
+    if len(values) != 3 or not all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers {names}, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def aim_error(text: str) -> tuple[float, float, float]:
+    return three_metres(text, "DX,DY,DZ")
+
+
+def camera_eye(text: str) -> tuple[float, float, float]:
+    eye = three_metres(text, "X,Y,Z")
     if np.linalg.norm(np.subtract(eye, CAMERA_TARGET_M)) < 0.05:
         raise argparse.ArgumentTypeError(f"{text!r} is at the point the camera looks at")
     try:
         camera_looking_at_workspace(eye)
     except ValueError as err:
         raise argparse.ArgumentTypeError(f"{text!r}: {err}") from err
-    return eye  # type: ignore[return-value]
+    return eye
 
 
 CAMERA_EYE_HELP = (
@@ -144,6 +154,15 @@ def build_parser() -> argparse.ArgumentParser:
     expert.add_argument("--task", choices=[*TASKS, "all"], default="all")
     expert.add_argument("--seeds", type=int, default=40, help="episodes per task (default 40)")
     expert.add_argument("--first-seed", type=int, default=0)
+    expert.add_argument(
+        "--aim-error",
+        type=aim_error,
+        default=(0.0, 0.0, 0.0),
+        metavar="DX,DY,DZ",
+        help="show the expert every object this far (m, base frame) from where it is, as a"
+        " pose estimate that far off would: how large a miss its grasp tolerates"
+        " (default 0,0,0; write --aim-error=DX,DY,DZ when DX is negative)",
+    )
 
     render = commands.add_parser("render", help="save one RGB and one depth PNG of a task's start")
     render.add_argument("--task", choices=list(TASKS), default="pickplace")
@@ -415,7 +434,7 @@ def expert(args: argparse.Namespace) -> int:
     for task in TASKS if args.task == "all" else [args.task]:
         successes, started = 0, time.perf_counter()
         for seed in range(args.first_seed, args.first_seed + args.seeds):
-            episode = run_episode(task, seed, ik)
+            episode = run_episode(task, seed, ik, aim_error_m=np.asarray(args.aim_error))
             successes += episode.success
             measures = " ".join(f"{k}={v:.3f}" for k, v in episode.measures.items())
             verdict = "success" if episode.success else "FAILURE"

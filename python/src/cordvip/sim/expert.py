@@ -407,16 +407,30 @@ def step_towards(cell: Cell, previous: np.ndarray, action: np.ndarray, substeps:
         cell.step()
 
 
+def with_aim_error(observation: Observation, aim_error_m: np.ndarray) -> Observation:
+    """The observation with every object moved by `aim_error_m` (base frame), the way a pose
+    estimate that far off would show it."""
+    shifted = {}
+    for object_id, pose in observation.objects_in_base.items():
+        moved = pose.copy()
+        moved[:3, 3] += aim_error_m
+        shifted[object_id] = moved
+    return Observation(observation.joints_rad, shifted)
+
+
 def run_episode(
     task_name: str,
     seed: int,
     ik: ArmInverseKinematics | None = None,
     settle_steps: int = SETTLE_STEPS,
+    aim_error_m: np.ndarray | None = None,
 ) -> Episode:
     """Resets a fresh cell for `seed`, plays the expert to its end and evaluates.
 
     Between control steps the targets are interpolated at the physics rate, the way the edge
-    agent streams a step's targets to the servos.
+    agent streams a step's targets to the servos. With `aim_error_m` the expert is shown
+    every object that far from where it is (the recording keeps the true poses): how far a
+    grasp may miss its aim and still hold is what a learnt policy's own error must stay under.
     """
     task = TASKS[task_name]()
     cell = Cell(task.objects)
@@ -428,7 +442,8 @@ def run_episode(
     steps_left_to_settle = settle_steps
     while len(joint_state) < task.max_steps:
         observation = observe(cell)
-        action = expert.act(observation)
+        shown = observation if aim_error_m is None else with_aim_error(observation, aim_error_m)
+        action = expert.act(shown)
         if action is None:
             if steps_left_to_settle == 0:
                 break
