@@ -85,7 +85,7 @@ def test_demo_goes_through_the_training_layout(demo, tmp_path: Path):
 
 
 def test_an_aim_error_is_shown_to_the_expert_and_not_recorded(demo, ik):
-    # 8 cm across the finger row is more than the grasp can take: the hand closes beside the
+    # 8 cm along the finger row is more than the grasp can take: the hand closes beside the
     # toy.
     missed = run_episode("pickplace", 1, ik, aim_error_m=np.array([0.08, 0.0, 0.0]))
     assert not missed.success, missed.measures
