@@ -237,6 +237,17 @@ impl<Model> Stack<Model> {
             .expect("register the cup")
             .into_inner()
     }
+
+    /// Registers the pose-tracking tests' L-block ([`L_BLOCK`]) through the
+    /// gateway.
+    pub async fn register_l_block(&self, client: &mut GatewayClient<Channel>) {
+        client
+            .register_object(v1::RegisterObjectRequest {
+                model: Some(cordvip_pose_tracker::testing::l_block_model(L_BLOCK)),
+            })
+            .await
+            .expect("register the block");
+    }
 }
 
 /// One message of an edge agent's Session stream.

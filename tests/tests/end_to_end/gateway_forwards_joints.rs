@@ -8,9 +8,9 @@
 use std::sync::{Arc, Mutex};
 
 use cordvip_bundle::testing::runtime_or_skip;
-use cordvip_e2e::stack::{L_BLOCK, Stack, l_block_observation};
+use cordvip_e2e::stack::{Stack, l_block_observation};
 use cordvip_e2e::start_pose_tracker;
-use cordvip_pose_tracker::testing::{l_block_model, resting_pose};
+use cordvip_pose_tracker::testing::resting_pose;
 use cordvip_proto::v1;
 use cordvip_proto::v1::pose_tracker_service_client::PoseTrackerServiceClient;
 use cordvip_proto::v1::pose_tracker_service_server::{
@@ -104,12 +104,7 @@ async fn each_tracked_frame_reaches_the_tracker_with_its_joints() {
     );
     let stack = Stack::start(&runtime, 1, &["--pose-tracker", &peer_addr]).await;
     let mut gateway = stack.client().await;
-    gateway
-        .register_object(v1::RegisterObjectRequest {
-            model: Some(l_block_model(L_BLOCK)),
-        })
-        .await
-        .expect("register the block");
+    stack.register_l_block(&mut gateway).await;
 
     // The first step gives the pose (the track starts from it); the next
     // two give depth alone and are tracked.

@@ -7,9 +7,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use cordvip_bundle::testing::runtime_or_skip;
-use cordvip_e2e::stack::{L_BLOCK, Stack, l_block_observation};
+use cordvip_e2e::stack::{Stack, l_block_observation};
 use cordvip_e2e::start_pose_tracker;
-use cordvip_pose_tracker::testing::{l_block_model, resting_pose};
+use cordvip_pose_tracker::testing::resting_pose;
 use cordvip_proto::v1;
 use cordvip_proto::v1::gateway_client::GatewayClient;
 use nalgebra::{Isometry3, Translation3};
@@ -50,12 +50,7 @@ async fn given_poses_start_the_tracks_only_when_depth_comes_alone() {
     let tracker_addr = tracker.addr.to_string();
     let stack = Stack::start(&runtime, 1, &["--pose-tracker", &tracker_addr]).await;
     let mut gateway = stack.client().await;
-    gateway
-        .register_object(v1::RegisterObjectRequest {
-            model: Some(l_block_model(L_BLOCK)),
-        })
-        .await
-        .expect("register the block");
+    stack.register_l_block(&mut gateway).await;
 
     for seq in 1..=3 {
         let calls = tracker_calls(&mut gateway, vec![observation("given", seq, true)]).await;
