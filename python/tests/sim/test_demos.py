@@ -18,6 +18,8 @@ from cordvip.sim.cell import quat_to_rotation
 from cordvip.sim.cli import EXIT_USAGE, main
 from cordvip.sim.demos import (
     BUILD_COMMAND,
+    RECOVERY_AIM_ERROR_M,
+    RECOVERY_SEED_OFFSET,
     SIM_SCENE_CROP_MAX_M,
     SIM_SCENE_CROP_MIN_M,
     CloudSettings,
@@ -27,6 +29,7 @@ from cordvip.sim.demos import (
     find_cordvip_binary,
     interaction_clouds,
     record_demos,
+    recovery_aim_error,
     register_objects,
 )
 from cordvip.sim.expert import ArmInverseKinematics
@@ -171,6 +174,34 @@ def test_a_refused_request_names_the_problem_and_the_service_stops(demos, cordvi
     assert service.returncode == 0
 
 
+def test_a_recovery_demo_starts_at_the_missed_grasp():
+    recovery = record_demos("pickplace", 1, first_seed=RECOVERY_SEED_OFFSET, recovery=True)
+    [episode] = recovery.episodes
+    aim_error_m = recovery_aim_error(episode.seed)
+    assert aim_error_m[2] == 0.0
+    assert RECOVERY_AIM_ERROR_M[0] <= np.linalg.norm(aim_error_m) <= RECOVERY_AIM_ERROR_M[1]
+    assert episode.success, episode.measures
+    assert episode.missed_grasps_at == [0]
+    # Its first frame: the hand closed and lifted above the toy, which still lies on the
+    # table; the aimed-off approach before it is not in the demonstration.
+    assert episode.joint_state[0][1] > 1.0
+    toy_height_m = episode.object_poses["toy"][:, 2]
+    assert toy_height_m.max() > toy_height_m[0] + 0.1
+    # Seeds whose first grasp held anyway (or that failed) are skipped, not kept.
+    assert recovery.seeds == [RECOVERY_SEED_OFFSET + len(recovery.skipped_seeds)]
+
+
+def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_path, capsys):
+    with pytest.raises(DemoError, match="grasps again after a miss"):
+        record_demos("flipcup", 1, recovery=True)
+    run = ["make-bundle", "--demos", "1", "--out", str(tmp_path / "run")]
+    assert main([*run, "--recovery-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
+    assert "--recovery-demos needs --record-via in-process" in capsys.readouterr().err
+    assert main([*run, "--recovery-demos", "-1"]) == EXIT_USAGE
+    assert "--recovery-demos must not be negative" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_missing_binary_says_how_to_build_it(tmp_path, monkeypatch):
     with pytest.raises(DemoError, match=BUILD_COMMAND):
         find_cordvip_binary(tmp_path / "cordvip")
@@ -184,8 +215,8 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
     tiny = ["--points", "256", "--pointnet-dim", "32", "--state-embed-dim", "16",
             "--attention-ff-dim", "64", "--contact-head-hidden", "64",
             "--coordination-head-hidden", "32", "--down-dims", "16,32"]  # fmt: skip
-    argv = ["make-bundle", "--task", "pickplace", "--demos", "1", "--out", str(out),
-            "--steps", "2", "--batch-size", "8", "--train-batch-size", "4",
+    argv = ["make-bundle", "--task", "pickplace", "--demos", "1", "--recovery-demos", "1",
+            "--out", str(out), "--steps", "2", "--batch-size", "8", "--train-batch-size", "4",
             "--freeze-frame-encoder", "--cordvip", str(cordvip_binary), "--no-progress",
             *tiny]  # fmt: skip
     assert main(argv) == 0
@@ -193,7 +224,11 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
     record = json.loads((out / "make-bundle.json").read_text())
     assert record["status"] == "done"
     assert record["command"].startswith("cordvip-sim make-bundle --task pickplace")
-    assert record["stages"]["record"]["seeds"] == [0]
+    recorded = record["stages"]["record"]
+    assert recorded["seeds"] == [0]
+    [recovery_seed] = recorded["recovery_seeds"]
+    assert recovery_seed >= RECOVERY_SEED_OFFSET
+    assert record["stages"]["dataset"]["seeds"] == [0, recovery_seed]
     assert record["stages"]["pretrain"]["steps"] == record["stages"]["train"]["steps"] == 2
     pretrain, train = (record["stages"][s]["config"]["train"] for s in ("pretrain", "train"))
     assert (pretrain["batch_size"], train["batch_size"]) == (8, 4)

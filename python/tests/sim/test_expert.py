@@ -84,13 +84,51 @@ def test_demo_goes_through_the_training_layout(demo, tmp_path: Path):
         np.testing.assert_allclose(read.arrays[key], values, rtol=1e-6, atol=1e-6)
 
 
+# 4 cm along the finger row is more than the grasp can take: the hand closes beside the toy.
+AIM_ERROR_M = np.array([0.04, 0.0, 0.0])
+
+
 def test_an_aim_error_is_shown_to_the_expert_and_not_recorded(demo, ik):
-    # 8 cm along the finger row is more than the grasp can take: the hand closes beside the
-    # toy.
-    missed = run_episode("pickplace", 1, ik, aim_error_m=np.array([0.08, 0.0, 0.0]))
+    # With one attempt allowed, the expert gives up after the miss.
+    missed = run_episode("pickplace", 1, ik, aim_error_m=AIM_ERROR_M, grasp_attempts=1)
     assert not missed.success, missed.measures
+    assert len(missed.missed_grasps_at) == 1
     np.testing.assert_allclose(
         missed.object_poses["toy"][0], demo.object_poses["toy"][0], rtol=0, atol=1e-9
     )
     # The hand went where it was shown the toy, not where the toy is.
     assert not np.allclose(missed.commanded[20], demo.commanded[20], atol=1e-3)
+
+
+@pytest.fixture(scope="module")
+def recovered(ik):
+    return run_episode("pickplace", 1, ik, aim_error_m=AIM_ERROR_M)
+
+
+def test_after_a_missed_grasp_the_expert_grasps_again_at_the_true_pose(demo, recovered):
+    assert demo.missed_grasps_at == []
+    assert recovered.success, recovered.measures
+    [missed_at] = recovered.missed_grasps_at
+    # Found at the top of the lift: the hand closed and raised, the toy still where it lay.
+    state = recovered.joint_state[missed_at]
+    assert state[1] > 1.0
+    toy_height_m = recovered.object_poses["toy"][:, 2]
+    assert abs(toy_height_m[missed_at] - toy_height_m[0]) < 0.01
+    # The second grasp lifts it; the retry made the episode longer than the clean one.
+    assert toy_height_m[missed_at:].max() > toy_height_m[0] + 0.1
+    assert recovered.steps > demo.steps + 20
+
+
+def test_an_episode_cut_at_the_miss_starts_there(recovered):
+    [missed_at] = recovered.missed_grasps_at
+    cut = recovered.since(missed_at)
+    assert cut.steps == recovered.steps - missed_at
+    np.testing.assert_array_equal(cut.joint_state, recovered.joint_state[missed_at:])
+    np.testing.assert_array_equal(cut.commanded, recovered.commanded[missed_at:])
+    toy_poses = recovered.object_poses["toy"]
+    np.testing.assert_array_equal(cut.object_poses["toy"], toy_poses[missed_at:])
+    # The authors' action is taken within the cut episode, as if it had been recorded alone.
+    np.testing.assert_array_equal(cut.joint_action, recovered.joint_action[missed_at:])
+    assert cut.missed_grasps_at == [0]
+    with pytest.raises(ValueError, match="outside the episode"):
+        recovered.since(recovered.steps)

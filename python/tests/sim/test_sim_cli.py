@@ -22,10 +22,16 @@ def test_expert_prints_the_success_rate(capsys):
 
 def test_expert_aims_off_by_the_aim_error(capsys):
     argv = ["expert", "--task", "pickplace", "--seeds", "1", "--first-seed", "1"]
-    assert main([*argv, "--aim-error=0.08,0,0"]) == 0
+    assert main([*argv, "--aim-error=0.04,0,0", "--grasp-attempts", "1"]) == 0
     out = capsys.readouterr().out
     assert "pickplace seed 1: FAILURE" in out
+    assert "1 missed grasp " in out
     assert "pickplace: 0/1 = 0.0% success" in out
+    # With the default attempts the second grasp, at the true pose, holds.
+    assert main([*argv, "--aim-error=0.04,0,0"]) == 0
+    out = capsys.readouterr().out
+    assert "pickplace seed 1: success" in out
+    assert "1 missed grasp " in out
 
 
 def test_render_writes_both_images(tmp_path: Path):
@@ -42,6 +48,9 @@ def test_bad_flags_are_refused(capsys):
     with pytest.raises(SystemExit):
         main(["expert", "--aim-error=0.01,0"])
     assert "three finite numbers DX,DY,DZ" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["expert", "--grasp-attempts", "0"])
+    assert "positive" in capsys.readouterr().err
 
 
 def test_serve_answers_and_stops_on_sigterm():

@@ -3,7 +3,7 @@
 cordvip-sim serve  [--listen 127.0.0.1:50060] [--real-time-factor 1.0]
                    [--expert-gateway 127.0.0.1:50050 [--expert-pointcloud 127.0.0.1:50051]]
 cordvip-sim expert [--task pickplace|flipcup|all] [--seeds 40] [--first-seed 0]
-                   [--aim-error=DX,DY,DZ]
+                   [--aim-error=DX,DY,DZ] [--grasp-attempts 3]
 cordvip-sim render --task flipcup --seed 0 --out look   # look-rgb.png, look-depth.png
 cordvip-sim make-bundle --task pickplace --demos 40 --out DIR [--preset small] [--steps 1000]
 cordvip-sim eval --bundle NAME=DIR [--bundle ...] [--task pickplace] [--trials 10] [--seed 0]
@@ -32,7 +32,13 @@ from cordvip.sim.cell import (
     Cell,
     camera_looking_at_workspace,
 )
-from cordvip.sim.demos import DEFAULT_STATIC_OBJECT_POINTS, RECORD_VIA, DemoError
+from cordvip.sim.demos import (
+    DEFAULT_STATIC_OBJECT_POINTS,
+    RECORD_VIA,
+    RECOVERY_AIM_ERROR_M,
+    RECOVERY_SEED_OFFSET,
+    DemoError,
+)
 from cordvip.sim.evaluate import (
     BLENDS,
     DEFAULT_OUT,
@@ -46,7 +52,13 @@ from cordvip.sim.evaluate import (
     resolve_binary,
     run_evaluation,
 )
-from cordvip.sim.expert import ArmInverseKinematics, ScriptedExpert, observe, run_episode
+from cordvip.sim.expert import (
+    GRASP_ATTEMPTS,
+    ArmInverseKinematics,
+    ScriptedExpert,
+    observe,
+    run_episode,
+)
 from cordvip.sim.expert_gateway import start_expert_gateway
 from cordvip.sim.server import DEFAULT_LISTEN, DEFAULT_REAL_TIME_FACTOR, start_server
 from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
@@ -159,9 +171,16 @@ def build_parser() -> argparse.ArgumentParser:
         type=aim_error,
         default=(0.0, 0.0, 0.0),
         metavar="DX,DY,DZ",
-        help="show the expert every object this far (m, base frame) from where it is, as a"
-        " pose estimate that far off would: how large a miss its grasp tolerates"
-        " (default 0,0,0; write --aim-error=DX,DY,DZ when DX is negative)",
+        help="show the expert's first grasp every object this far (m, base frame) from where"
+        " it is, as a pose estimate that far off would; with --grasp-attempts 1, how large a"
+        " miss its grasp tolerates (default 0,0,0; write --aim-error=DX,DY,DZ when DX is"
+        " negative)",
+    )
+    expert.add_argument(
+        "--grasp-attempts",
+        type=positive_int,
+        default=GRASP_ATTEMPTS,
+        help=f"PickPlace grasps before the expert gives up (default {GRASP_ATTEMPTS})",
     )
 
     render = commands.add_parser("render", help="save one RGB and one depth PNG of a task's start")
@@ -238,6 +257,14 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
     bundle.add_argument("--demos", type=positive_int, required=True, help="successful episodes")
     bundle.add_argument("--out", type=Path, required=True, help="a new (or empty) folder")
     bundle.add_argument("--first-seed", type=int, default=0, help="first episode seed (default 0)")
+    bundle.add_argument(
+        "--recovery-demos",
+        type=int,
+        default=0,
+        help="also this many PickPlace demonstrations recorded from a missed first grasp on"
+        f" (its aim {RECOVERY_AIM_ERROR_M[0]:g}-{RECOVERY_AIM_ERROR_M[1]:g} m off), on seeds"
+        f" from the first seed + {RECOVERY_SEED_OFFSET} (default 0)",
+    )
     bundle.add_argument(
         "--record-via",
         choices=RECORD_VIA,
@@ -434,11 +461,22 @@ def expert(args: argparse.Namespace) -> int:
     for task in TASKS if args.task == "all" else [args.task]:
         successes, started = 0, time.perf_counter()
         for seed in range(args.first_seed, args.first_seed + args.seeds):
-            episode = run_episode(task, seed, ik, aim_error_m=np.asarray(args.aim_error))
+            episode = run_episode(
+                task,
+                seed,
+                ik,
+                aim_error_m=np.asarray(args.aim_error),
+                grasp_attempts=args.grasp_attempts,
+            )
             successes += episode.success
             measures = " ".join(f"{k}={v:.3f}" for k, v in episode.measures.items())
             verdict = "success" if episode.success else "FAILURE"
-            print(f"{task} seed {seed}: {verdict} in {episode.steps} steps  {measures}", flush=True)
+            misses = len(episode.missed_grasps_at)
+            print(
+                f"{task} seed {seed}: {verdict} in {episode.steps} steps, {misses} missed"
+                f" grasp{'' if misses == 1 else 's'}  {measures}",
+                flush=True,
+            )
         elapsed = time.perf_counter() - started
         print(
             f"{task}: {successes}/{args.seeds} = {successes / args.seeds:.1%} success"
@@ -563,6 +601,7 @@ def make_bundle(args: argparse.Namespace, argv: list[str]) -> int:
         demos=args.demos,
         out=args.out,
         first_seed=args.first_seed,
+        recovery_demos=args.recovery_demos,
         record_via=args.record_via,
         preset=args.preset,
         method=args.method,

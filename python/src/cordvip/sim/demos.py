@@ -52,6 +52,17 @@ POINTCLOUD_SERVICE_NAME = "cordvip.v1.PointCloudService"
 # How demonstrations are recorded: the expert against a cell in this process (this module), or
 # through the edge agent's recording path (cordvip.sim.edge_demos says what differs).
 RECORD_VIA = ("in-process", "edge")
+# Recovery demonstrations (`record_demos(recovery=True)`): how far off the first grasp aims,
+# m, a length range that PickPlace's grasp mostly misses by (BENCHMARKS.md: it takes 1 cm in
+# most directions, 2 cm in some); the tasks whose expert grasps again; and the random stream
+# beside a seed's placement that draws the aim error.
+RECOVERY_AIM_ERROR_M = (0.015, 0.035)
+RECOVERY_TASKS = ("pickplace",)
+RECOVERY_RNG_STREAM = 1
+# make-bundle plays recovery demonstrations on seeds from its first seed + this, clear of the
+# demonstrations' own and of the evaluations' (BENCHMARKS.md's start at 100).
+RECOVERY_SEED_OFFSET = 10_000
+
 # The authors' static object in two-object tasks (their evaluation script): 200 points.
 DEFAULT_STATIC_OBJECT_POINTS = 200
 DEFAULT_CLOUD_POINTS = 1024
@@ -114,40 +125,71 @@ class RecordedDemos:
         return [episode.seed for episode in self.episodes]
 
 
+def recovery_aim_error(seed: int) -> np.ndarray:
+    """The first grasp's aim error of a recovery demonstration: horizontal, its direction and
+    length (within RECOVERY_AIM_ERROR_M) drawn from the seed."""
+    rng = np.random.default_rng([seed, RECOVERY_RNG_STREAM])
+    direction_rad = rng.uniform(0.0, 2.0 * np.pi)
+    length_m = rng.uniform(*RECOVERY_AIM_ERROR_M)
+    return length_m * np.array([np.cos(direction_rad), np.sin(direction_rad), 0.0])
+
+
 def record_demos(
     task_name: str,
     count: int,
     first_seed: int = 0,
     max_seeds: int | None = None,
     log: Log = _quiet,
+    recovery: bool = False,
 ) -> RecordedDemos:
     """`count` successful expert episodes from seeds `first_seed`, `first_seed + 1`, ...
 
-    Failed episodes are skipped; more than `max_seeds` (default 2 x count) seeds tried is an
-    error, so a broken expert cannot loop for ever.
+    Failed episodes are skipped; more than `max_seeds` (default 2 x count, 6 x with
+    `recovery`) seeds tried is an error, so a broken expert cannot loop for ever.
+
+    With `recovery`, each episode's first grasp aims off by `recovery_aim_error(seed)` and
+    the episode is kept from the step at which the expert finds its hand empty, so that the
+    policy learns to grasp again without learning to aim off; episodes whose first grasp held
+    anyway are skipped too. Only PickPlace's expert retries a grasp.
     """
     if task_name not in TASKS:
         raise DemoError(f"unknown task {task_name!r} (known: {', '.join(TASKS)})")
     if count <= 0:
         raise DemoError(f"the number of demonstrations must be positive, got {count}")
-    max_seeds = 2 * count if max_seeds is None else max_seeds
+    if recovery and task_name not in RECOVERY_TASKS:
+        raise DemoError(
+            f"{task_name}: recovery demonstrations need an expert that grasps again after a"
+            f" miss ({', '.join(RECOVERY_TASKS)})"
+        )
+    max_seeds = (6 if recovery else 2) * count if max_seeds is None else max_seeds
+    kind = "recovery demo" if recovery else "demo"
     ik = ArmInverseKinematics()
     demos = RecordedDemos(task_name, [])
     seed = first_seed
     while len(demos.episodes) < count:
         if seed - first_seed >= max_seeds:
             raise DemoError(
-                f"{task_name}: only {len(demos.episodes)} of {count} demonstrations succeeded"
+                f"{task_name}: only {len(demos.episodes)} of {count} {kind}s succeeded"
                 f" in {max_seeds} seeds from {first_seed}"
             )
         started = time.perf_counter()
-        episode = run_episode(task_name, seed, ik)
-        verdict = "kept" if episode.success else "FAILED, skipped"
+        aim_error_m = recovery_aim_error(seed) if recovery else None
+        episode = run_episode(task_name, seed, ik, aim_error_m=aim_error_m)
+        if recovery and episode.success and not episode.missed_grasps_at:
+            verdict = "first grasp held, skipped"
+        elif episode.success:
+            verdict = "kept"
+        else:
+            verdict = "FAILED, skipped"
+        kept = verdict == "kept"
+        if kept and recovery:
+            verdict += f" from step {episode.missed_grasps_at[0]} (the missed grasp)"
+            episode = episode.since(episode.missed_grasps_at[0])
         log(
-            f"demo {len(demos.episodes) + episode.success}/{count}: {task_name} seed {seed},"
+            f"{kind} {len(demos.episodes) + kept}/{count}: {task_name} seed {seed},"
             f" {episode.steps} steps, {verdict} ({time.perf_counter() - started:.1f} s)"
         )
-        if episode.success:
+        if kept:
             demos.episodes.append(episode)
         else:
             demos.skipped_seeds.append(seed)

@@ -16,7 +16,7 @@ edge agent's recording path, which builds the point clouds with the point-cloud 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -78,6 +78,14 @@ TURN_SPEED_RAD_PER_S = 0.6
 CUP_GRASP_ABOVE_AXIS_M = 0.015
 CUP_GRASP_TOWARD_OPENING_M = 0.025
 CUP_RELEASE_HEIGHT_M = 0.005
+
+# PickPlace: grasps the script tries before it gives up, and by how much the toy must have
+# risen with the hand at the top of the lift for the grasp to count as holding it, m: half the
+# lift, so that a toy slipping low in the hand is let go of and grasped again (recovery
+# demonstrations, demos.py, were kept from 12 of 33 seeds so, from 12 of 64 with 3 cm). A
+# missed grasp is let go of, and the next one aims at where the toy lies by then.
+GRASP_ATTEMPTS = 3
+HELD_RISE_M = LIFT_M / 2
 
 # Control steps that hold the last target after a script ends, so that what it let go of comes
 # to rest before the task's success test.
@@ -198,14 +206,33 @@ class ScriptedExpert:
 
     A script is a generator of waypoints, one per control step; it reads the observation of
     the step it is resumed in, so a phase can aim at where an object is by then.
+
+    PickPlace's script makes up to `grasp_attempts` grasps; `missed_grasps_at` lists the
+    control steps (counted from 0, one per `act` call) at which it found its lifted hand
+    empty. With `first_aim_error_m` its first grasp is shown every object that far (base
+    frame) from where it is, the way a pose estimate that far off would show it; later grasps
+    see the true poses. FlipCup's script makes one grasp.
     """
 
-    def __init__(self, task: Task, ik: ArmInverseKinematics | None = None) -> None:
+    def __init__(
+        self,
+        task: Task,
+        ik: ArmInverseKinematics | None = None,
+        first_aim_error_m: np.ndarray | None = None,
+        grasp_attempts: int = GRASP_ATTEMPTS,
+    ) -> None:
         if not isinstance(task, PickPlace | FlipCup):
             raise ValueError(f"no scripted expert for task {task.name}")
+        if grasp_attempts < 1:
+            raise ValueError(f"grasp_attempts must be at least 1, got {grasp_attempts}")
         self.task = task
         self._ik = ik or ArmInverseKinematics()
         self._grasp = TOY_GRASP if isinstance(task, PickPlace) else CUP_GRASP
+        self._first_aim_error_m = first_aim_error_m
+        self._grasp_attempts = grasp_attempts
+        self._attempt = 0
+        self._steps = 0
+        self.missed_grasps_at: list[int] = []
         self._script: Iterator[Waypoint] | None = None
         self._progress: _Progress | None = None
 
@@ -227,6 +254,7 @@ class ScriptedExpert:
             progress.targets_rad, waypoint, self._grasp.point_in_palm_m
         )
         progress.waypoint = waypoint
+        self._steps += 1
         return progress.targets_rad.copy()
 
     # ---- motion primitives (each yields one waypoint per control step) --------------------
@@ -238,7 +266,12 @@ class ScriptedExpert:
         return self._progress
 
     def _pose(self, object_id: str) -> np.ndarray:
-        return self._now.observation.objects_in_base[object_id]
+        pose = self._now.observation.objects_in_base[object_id]
+        if self._attempt > 0 or self._first_aim_error_m is None:
+            return pose
+        shifted = pose.copy()
+        shifted[:3, 3] += self._first_aim_error_m
+        return shifted
 
     def move(
         self,
@@ -283,14 +316,24 @@ class ScriptedExpert:
     # ---- the task scripts -----------------------------------------------------------------
 
     def _pick_place(self) -> Iterator[Waypoint]:
-        toy = self._pose(TOY.object_id)
-        # Fingers across the toy's body: the finger row (palm y) along the toy's long axis.
-        rotation = palm_down(toy[:3, 0])
-        yield from self.move(toy[:3, 3] + UP * HOVER_M, rotation)
-        toy = self._pose(TOY.object_id)
-        yield from self.move(toy[:3, 3], rotation, speed_m_per_s=APPROACH_SPEED_M_PER_S)
-        yield from self.shape_hand(self._grasp.closed_hand_rad, steps=CLOSE_STEPS)
-        yield from self.move(toy[:3, 3] + UP * LIFT_M, speed_m_per_s=APPROACH_SPEED_M_PER_S)
+        for attempt in range(self._grasp_attempts):
+            self._attempt = attempt
+            if attempt > 0:
+                yield from self.shape_hand(OPEN_HAND, steps=OPEN_STEPS)
+            toy = self._pose(TOY.object_id)
+            # Fingers across the toy's body: the finger row (palm y) along its long axis.
+            rotation = palm_down(toy[:3, 0])
+            yield from self.move(toy[:3, 3] + UP * HOVER_M, rotation)
+            toy = self._pose(TOY.object_id)
+            yield from self.move(toy[:3, 3], rotation, speed_m_per_s=APPROACH_SPEED_M_PER_S)
+            yield from self.shape_hand(self._grasp.closed_hand_rad, steps=CLOSE_STEPS)
+            yield from self.move(toy[:3, 3] + UP * LIFT_M, speed_m_per_s=APPROACH_SPEED_M_PER_S)
+            # Compared within one attempt, so an aim error shifts both heights alike.
+            if self._pose(TOY.object_id)[2, 3] - toy[2, 3] >= HELD_RISE_M:
+                break
+            self.missed_grasps_at.append(self._steps)
+        else:
+            return
         # The fingers shift the toy in the hand as they close: aim the toy, not the hand.
         toy_from_grasp_point = self._pose(TOY.object_id)[:3, 3] - self._now.waypoint.grasp_point_m
         bowl = self._pose(BOWL.object_id)
@@ -380,6 +423,21 @@ class Episode:
     joint_state: np.ndarray  # (T, 22) measured, radians
     commanded: np.ndarray  # (T, 22) absolute targets sent this step
     object_poses: dict[str, np.ndarray] = field(default_factory=dict)  # (T, 7) xyz + wxyz
+    # Control steps at which the expert found its lifted hand empty (PickPlace).
+    missed_grasps_at: list[int] = field(default_factory=list)
+
+    def since(self, step: int) -> Episode:
+        """The episode from control step `step` on, as if it had been recorded from there."""
+        if not 0 <= step < self.steps:
+            raise ValueError(f"step {step} is outside the episode's {self.steps} steps")
+        return replace(
+            self,
+            steps=self.steps - step,
+            joint_state=self.joint_state[step:],
+            commanded=self.commanded[step:],
+            object_poses={k: v[step:] for k, v in self.object_poses.items()},
+            missed_grasps_at=[at - step for at in self.missed_grasps_at if at >= step],
+        )
 
     @property
     def joint_action(self) -> np.ndarray:
@@ -407,43 +465,33 @@ def step_towards(cell: Cell, previous: np.ndarray, action: np.ndarray, substeps:
         cell.step()
 
 
-def with_aim_error(observation: Observation, aim_error_m: np.ndarray) -> Observation:
-    """The observation with every object moved by `aim_error_m` (base frame), the way a pose
-    estimate that far off would show it."""
-    shifted = {}
-    for object_id, pose in observation.objects_in_base.items():
-        moved = pose.copy()
-        moved[:3, 3] += aim_error_m
-        shifted[object_id] = moved
-    return Observation(observation.joints_rad, shifted)
-
-
 def run_episode(
     task_name: str,
     seed: int,
     ik: ArmInverseKinematics | None = None,
     settle_steps: int = SETTLE_STEPS,
     aim_error_m: np.ndarray | None = None,
+    grasp_attempts: int = GRASP_ATTEMPTS,
 ) -> Episode:
     """Resets a fresh cell for `seed`, plays the expert to its end and evaluates.
 
     Between control steps the targets are interpolated at the physics rate, the way the edge
-    agent streams a step's targets to the servos. With `aim_error_m` the expert is shown
-    every object that far from where it is (the recording keeps the true poses): how far a
-    grasp may miss its aim and still hold is what a learnt policy's own error must stay under.
+    agent streams a step's targets to the servos. With `aim_error_m` the expert's first grasp
+    is shown every object that far from where it is (the recording keeps the true poses): with
+    `grasp_attempts=1`, how far a grasp may miss its aim and still hold, which a learnt
+    policy's own error must stay under; with more, how the expert recovers from a miss.
     """
     task = TASKS[task_name]()
     cell = Cell(task.objects)
     task.reset(cell, seed)
-    expert = ScriptedExpert(task, ik)
+    expert = ScriptedExpert(task, ik, aim_error_m, grasp_attempts)
     substeps = round(CONTROL_PERIOD_S / cell.model.opt.timestep)
     joint_state, commanded, poses = [], [], {object_id: [] for object_id in cell.objects}
     targets = cell.target()
     steps_left_to_settle = settle_steps
     while len(joint_state) < task.max_steps:
         observation = observe(cell)
-        shown = observation if aim_error_m is None else with_aim_error(observation, aim_error_m)
-        action = expert.act(shown)
+        action = expert.act(observation)
         if action is None:
             if steps_left_to_settle == 0:
                 break
@@ -466,4 +514,5 @@ def run_episode(
         np.asarray(joint_state).reshape(-1, JOINT_DIM),
         np.asarray(commanded).reshape(-1, JOINT_DIM),
         {object_id: np.asarray(values) for object_id, values in poses.items()},
+        list(expert.missed_grasps_at),
     )

@@ -34,6 +34,7 @@ from cordvip import __version__
 from cordvip.sim.demos import (
     DEFAULT_STATIC_OBJECT_POINTS,
     RECORD_VIA,
+    RECOVERY_SEED_OFFSET,
     REPOSITORY_ROOT,
     CloudSettings,
     DemoError,
@@ -66,6 +67,9 @@ class BundleOptions:
     demos: int
     out: Path
     first_seed: int = 0
+    # More demonstrations, each from a missed first grasp on (`record_demos(recovery=True)`),
+    # on seeds from first_seed + RECOVERY_SEED_OFFSET; in-process recording only.
+    recovery_demos: int = 0
     record_via: str = "in-process"
     preset: str = "small"
     method: str = "cordvip"
@@ -213,6 +217,10 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         raise DemoError(
             f"--record-via {options.record_via!r} is not one of {', '.join(RECORD_VIA)}"
         )
+    if options.recovery_demos < 0:
+        raise DemoError(f"--recovery-demos must not be negative, got {options.recovery_demos}")
+    if options.recovery_demos and options.record_via != "in-process":
+        raise DemoError("--recovery-demos needs --record-via in-process")
     binary = find_cordvip_binary(options.cordvip)
     if options.threads is not None:
         torch.set_num_threads(options.threads)
@@ -231,17 +239,19 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
 
     started = time.perf_counter()
     data = out / DATA_DIR
+    recovery = f" and {options.recovery_demos} recovery ones" if options.recovery_demos else ""
     log(
         f"== record {options.demos} {options.task} demonstrations from seed {options.first_seed}"
-        f" ({options.record_via})"
+        f" ({options.record_via}){recovery}"
     )
     stage_started = time.perf_counter()
 
-    def recorded(seeds: list[int], skipped_seeds: list[int]) -> None:
+    def recorded(seeds: list[int], skipped_seeds: list[int], **recovery: list[int]) -> None:
         record["stages"]["record"] = {
             "via": options.record_via,
             "seeds": seeds,
             "skipped_seeds": skipped_seeds,
+            **recovery,
             "wall_s": round(time.perf_counter() - stage_started, 1),
         }
         save("recorded")
@@ -261,7 +271,23 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         recorded(summary.seeds, summary.skipped_seeds)
     else:
         demos = record_demos(options.task, options.demos, options.first_seed, log=log)
-        recorded(demos.seeds, demos.skipped_seeds)
+        if options.recovery_demos:
+            recovered = record_demos(
+                options.task,
+                options.recovery_demos,
+                options.first_seed + RECOVERY_SEED_OFFSET,
+                log=log,
+                recovery=True,
+            )
+            recorded(
+                demos.seeds,
+                demos.skipped_seeds,
+                recovery_seeds=recovered.seeds,
+                recovery_skipped_seeds=recovered.skipped_seeds,
+            )
+            demos.episodes.extend(recovered.episodes)
+        else:
+            recorded(demos.seeds, demos.skipped_seeds)
         log(f"== build {data} with the point-cloud service ({shown_path(binary)})")
         summary = build_dataset(data, demos, binary, settings, log=log)
     record["stages"]["dataset"] = {**summary.to_dict(), "path": DATA_DIR}
