@@ -31,10 +31,13 @@ pub struct Session {
 }
 
 impl Session {
-    /// Clears the window for a new episode.
+    /// Clears the window for a new episode. Observation numbers are per
+    /// episode (an agent counts from 1 in each), so the last one is
+    /// forgotten too.
     pub fn start_episode(&mut self, episode_id: &str) {
         self.episode_id = episode_id.to_owned();
         self.frames.clear();
+        self.last_seq = None;
         self.last_reply = None;
         self.track_start = TrackStart::default();
     }
@@ -145,6 +148,17 @@ mod tests {
         assert_eq!(tags(&session.push(frame(5.0), 4)), [2.0, 3.0, 4.0, 5.0]);
         session.start_episode("f");
         assert_eq!(tags(&session.push(frame(9.0), 4)), [9.0; 4]);
+    }
+
+    #[test]
+    fn a_new_episode_forgets_the_last_observation_number() {
+        let mut session = Session::default();
+        session.start_episode("e");
+        session.last_seq = Some(38);
+        session.last_reply = Some(v1::ActReply::default());
+        session.start_episode("f");
+        assert!(session.last_seq.is_none());
+        assert!(session.last_reply.is_none());
     }
 
     #[test]
