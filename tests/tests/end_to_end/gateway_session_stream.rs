@@ -77,10 +77,11 @@ async fn observations_in_chunks_out() {
         })
         .await
         .unwrap();
-    let mut fresh = observation("edge-1", 5, 0.05, -0.1);
+    // The new episode counts its observations from 1 again, as an agent does.
+    let mut fresh = observation("edge-1", 1, 0.05, -0.1);
     fresh.episode_id = "episode-2".into();
     send.send(to_gateway(Up::Observation(fresh))).await.unwrap();
-    assert!(matches!(next(&mut incoming).await.unwrap(), Down::Chunk(c) if c.answers_seq == 5));
+    assert!(matches!(next(&mut incoming).await.unwrap(), Down::Chunk(c) if c.answers_seq == 1));
     drop(send);
     assert!(
         tokio::time::timeout(Duration::from_secs(10), incoming.next())
