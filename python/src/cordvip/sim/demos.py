@@ -175,16 +175,16 @@ def record_demos(
         started = time.perf_counter()
         aim_error_m = recovery_aim_error(seed) if recovery else None
         episode = run_episode(task_name, seed, ik, aim_error_m=aim_error_m)
-        if recovery and episode.success and not episode.missed_grasps_at:
-            verdict = "first grasp held, skipped"
-        elif episode.success:
-            verdict = "kept"
-        else:
+        kept = episode.success and (not recovery or bool(episode.missed_grasps_at))
+        if not episode.success:
             verdict = "FAILED, skipped"
-        kept = verdict == "kept"
-        if kept and recovery:
-            verdict += f" from step {episode.missed_grasps_at[0]} (the missed grasp)"
+        elif not kept:
+            verdict = "first grasp held, skipped"
+        elif recovery:
+            verdict = f"kept from step {episode.missed_grasps_at[0]} (the missed grasp)"
             episode = episode.since(episode.missed_grasps_at[0])
+        else:
+            verdict = "kept"
         log(
             f"{kind} {len(demos.episodes) + kept}/{count}: {task_name} seed {seed},"
             f" {episode.steps} steps, {verdict} ({time.perf_counter() - started:.1f} s)"
