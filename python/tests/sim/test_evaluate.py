@@ -209,6 +209,8 @@ def eval_args(*flags: str):
         ([f"--bundle=x={SHIPPED_BUNDLE}", "--camera-eye", "0,0,nan"], "three finite numbers"),
         ([f"--bundle=x={SHIPPED_BUNDLE}", "--camera-eye=-0.08,-0.6,0.05"], "looks at"),
         ([f"--bundle=x={SHIPPED_BUNDLE}", "--camera-eye=-0.08,-0.6,2"], "straight up or down"),
+        ([f"--bundle=x={SHIPPED_BUNDLE}", "--noise-scale=-1"], "argument --noise-scale: expected"),
+        ([f"--bundle=x={SHIPPED_BUNDLE}", "--noise-scale", "inf"], "a finite number >= 0"),
     ],
 )
 def test_a_bad_flag_is_refused_naming_it(capsys, flags, named):
@@ -356,7 +358,8 @@ def test_eval_runs_every_trial_through_its_stack_and_stops_it(fake_cordvip, tmp_
     argv = ["eval", "--bundle", f"a={SHIPPED_BUNDLE}", "--bundle", f"b={SHIPPED_BUNDLE}",
             "--task", "pickplace", "--task", "flipcup", "--trials", "2", "--seed", "5",
             "--object-points", "bowl=200", "--binary", str(fake_cordvip),
-            "--camera-eye=-0.4,-1.2,0.7", "--ddim-steps", "20", "--out", str(out)]  # fmt: skip
+            "--camera-eye=-0.4,-1.2,0.7", "--ddim-steps", "20", "--noise-scale", "0.5",
+            "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "[1/8] a pickplace seed 5: failure after 105/400 steps" in printed
@@ -364,7 +367,7 @@ def test_eval_runs_every_trial_through_its_stack_and_stops_it(fake_cordvip, tmp_
     document = json.loads((out / "results.json").read_text())
     assert document["seeds"] == [5, 6]
     assert (document["camera_eye_m"], document["camera_moved"]) == ([-0.4, -1.2, 0.7], True)
-    assert document["ddim_steps"] == 20
+    assert (document["ddim_steps"], document["noise_scale"]) == (20, 0.5)
     assert "the camera moved to (-0.4, -1.2, 0.7) m" in (out / "results.md").read_text()
     assert [(r["method"], r["task"]) for r in document["results"]] == [
         ("a", "pickplace"), ("a", "flipcup"), ("b", "pickplace"), ("b", "flipcup")]  # fmt: skip
@@ -389,8 +392,9 @@ def test_eval_runs_every_trial_through_its_stack_and_stops_it(fake_cordvip, tmp_
     assert gateway[gateway.index("--object-points") + 1] == "bowl=200"
     for backend, argv in backends.items():
         assert gateway[gateway.index(f"--{backend}") + 1] == argv[argv.index("--listen") + 1]
-    assert backends["policy"][-4:] == [
-        "--bundle", str(SHIPPED_BUNDLE.resolve()), "--ddim-steps", "20"]  # fmt: skip
+    assert backends["policy"][-6:] == [
+        "--bundle", str(SHIPPED_BUNDLE.resolve()), "--ddim-steps", "20",
+        "--noise-scale", "0.5"]  # fmt: skip
     edges = [s["argv"] for s in starts if s["argv"][0] == "edge"]
     assert len(edges) == 8
     assert edges[0][edges[0].index("--sim-seed") + 1 :][:3] == ["5", "--episodes", "1"]

@@ -15,6 +15,8 @@ pub const DEFAULT_MAX_BATCH: usize = 16;
 pub const DEFAULT_MAX_BATCH_DELAY_MS: u64 = 2;
 /// Requests waiting for the worker before new ones are refused.
 pub const DEFAULT_MAX_QUEUE: usize = 64;
+/// The trained process's own initial noise, N(0, 1).
+pub const DEFAULT_NOISE_SCALE: f32 = 1.0;
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct PolicyConfig {
@@ -62,6 +64,15 @@ pub struct PolicyConfig {
     /// denoiser call each. Default: the bundle's.
     #[arg(long, env = "CORDVIP_POLICY_DDIM_STEPS", value_name = "N", value_parser = at_least_one)]
     pub ddim_steps: Option<usize>,
+    /// Standard deviation of the initial noise the service draws from a
+    /// request's noise_seed (a request that sends its own initial_noise
+    /// runs it as sent). 1 samples the distribution the policy was trained
+    /// to denoise; below 1 the deterministic DDIM loop lands nearer the
+    /// distribution's mode, as a lower sampling temperature does, and 0
+    /// answers one condition with one chunk whatever the seed.
+    #[arg(long, env = "CORDVIP_POLICY_NOISE_SCALE", value_name = "S",
+          default_value_t = DEFAULT_NOISE_SCALE, value_parser = non_negative_finite)]
+    pub noise_scale: f32,
 }
 
 impl PolicyConfig {
@@ -80,5 +91,43 @@ fn at_least_one(value: &str) -> Result<usize, String> {
     match value.parse::<usize>() {
         Ok(n) if n >= 1 => Ok(n),
         _ => Err(format!("expected a whole number >= 1, got {value:?}")),
+    }
+}
+
+fn non_negative_finite(value: &str) -> Result<f32, String> {
+    match value.parse::<f32>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        _ => Err(format!("expected a finite number >= 0, got {value:?}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Flags {
+        #[command(flatten)]
+        config: PolicyConfig,
+    }
+
+    fn parse(extra: &[&str]) -> Result<PolicyConfig, String> {
+        let argv = ["policy", "--bundle", "b"].iter().chain(extra);
+        Flags::try_parse_from(argv)
+            .map(|flags| flags.config)
+            .map_err(|e| e.to_string())
+    }
+
+    #[test]
+    fn the_noise_scale_defaults_to_the_trained_noise_and_refuses_what_is_no_scale() {
+        assert_eq!(parse(&[]).unwrap().noise_scale, DEFAULT_NOISE_SCALE);
+        assert_eq!(parse(&["--noise-scale", "0"]).unwrap().noise_scale, 0.0);
+        for bad in ["-0.5", "nan", "inf", "half"] {
+            let error = parse(&[&format!("--noise-scale={bad}")]).unwrap_err();
+            assert!(error.contains("--noise-scale"), "{bad}: {error}");
+            assert!(error.contains("finite number >= 0"), "{bad}: {error}");
+        }
     }
 }

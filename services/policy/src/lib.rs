@@ -64,6 +64,7 @@ pub async fn serve(
     shutdown: impl Future<Output = ()> + Send,
 ) -> Result<(), ServeError> {
     let max_message_bytes = config.server.max_message_bytes;
+    let noise_scale = config.noise_scale;
     let limits = BatchLimits {
         max_batch: config.max_batch,
         max_delay: Duration::from_millis(config.max_batch_delay_ms),
@@ -82,10 +83,14 @@ pub async fn serve(
         .with_metrics(starting.metrics.clone());
     let manifest = Arc::new(engine.manifest().clone());
     let batcher = Batcher::start(engine, limits).map_err(|e| ServeError::Startup(e.to_string()))?;
-    let service = PolicyServiceServer::new(service::PolicyRpc::new(manifest.clone(), batcher))
-        .max_decoding_message_size(max_message_bytes)
-        .max_encoding_message_size(max_message_bytes);
-    tracing::info!(model_id = %manifest.model_id, max_batch = limits.max_batch, "policy model loaded and warmed");
+    let service = PolicyServiceServer::new(service::PolicyRpc::new(
+        manifest.clone(),
+        batcher,
+        noise_scale,
+    ))
+    .max_decoding_message_size(max_message_bytes)
+    .max_encoding_message_size(max_message_bytes);
+    tracing::info!(model_id = %manifest.model_id, max_batch = limits.max_batch, noise_scale, "policy model loaded and warmed");
     starting.serve(listener, service, shutdown).await?;
     Ok(())
 }

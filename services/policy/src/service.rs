@@ -19,11 +19,17 @@ use crate::engine::{PredictInput, seeded_noise};
 pub struct PolicyRpc {
     manifest: Arc<Manifest>,
     batcher: Batcher,
+    /// Multiplies the noise drawn from a request's seed (`--noise-scale`).
+    noise_scale: f32,
 }
 
 impl PolicyRpc {
-    pub fn new(manifest: Arc<Manifest>, batcher: Batcher) -> Self {
-        Self { manifest, batcher }
+    pub fn new(manifest: Arc<Manifest>, batcher: Batcher, noise_scale: f32) -> Self {
+        Self {
+            manifest,
+            batcher,
+            noise_scale,
+        }
     }
 }
 
@@ -67,7 +73,11 @@ impl PolicyService for PolicyRpc {
                 Some(noise),
                 &[horizon, JOINTS],
             )?,
-            None => seeded_noise(request.noise_seed, horizon * JOINTS),
+            None => {
+                let mut noise = seeded_noise(request.noise_seed, horizon * JOINTS);
+                noise.iter_mut().for_each(|x| *x *= self.noise_scale);
+                noise
+            }
         };
         // The caller's session and step, so a trace can be found by them.
         let span = tracing::info_span!(

@@ -1,7 +1,8 @@
 //! The policy service over a real (tiny, Rust-written) bundle: Predict runs
 //! 10 DDIM steps through denoiser.onnx and unnormalizes; the numbers equal
 //! a Rust reference of the same loop; a seed always gives the same actions;
-//! `--ddim-steps` replaces the bundle's step count.
+//! `--ddim-steps` replaces the bundle's step count; `--noise-scale`
+//! multiplies the noise drawn from a seed and leaves sent noise as sent.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -9,6 +10,7 @@ use cordvip_bundle::Manifest;
 use cordvip_bundle::testing::{TinySpec, reference_denoiser, runtime_or_skip};
 use cordvip_e2e::{model_flags, start_policy, tiny_bundle};
 use cordvip_policy::ddim::Ddim;
+use cordvip_policy::seeded_noise;
 use cordvip_proto::convert::{Tensor, encode_f32};
 use cordvip_proto::v1;
 use cordvip_proto::v1::policy_service_client::PolicyServiceClient;
@@ -181,4 +183,54 @@ async fn ddim_steps_flag_replaces_the_bundles_step_count() {
         "20 and 10 DDIM steps gave the same actions"
     );
     server.stop().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn noise_scale_multiplies_the_noise_drawn_from_a_seed() {
+    let Some(runtime) = runtime_or_skip() else {
+        return;
+    };
+    let spec = TinySpec::default();
+    let manifest = spec.manifest();
+    let bundle = tiny_bundle(&spec);
+    let cond = condition(spec.condition_dim(), 0.6);
+    let len = spec.horizon * 22;
+    let actions_of = |reply: v1::PredictReply| {
+        Tensor::decode("actions", reply.action_prediction.as_ref())
+            .unwrap()
+            .values
+    };
+
+    let half = start_policy(&model_flags(
+        bundle.path(),
+        &runtime,
+        &["--noise-scale", "0.5"],
+    ))
+    .await;
+    let mut client = PolicyServiceClient::new(half.channel().await);
+    let seeded = client.predict(predict_request(&cond, 42)).await.unwrap();
+    let halved: Vec<f32> = seeded_noise(42, len).iter().map(|x| x * 0.5).collect();
+    assert_close(
+        &actions_of(seeded.into_inner()),
+        &reference_actions(&manifest, &halved, &cond),
+    );
+    // Noise the caller sends is its own choice: run as sent, not scaled.
+    let noise = fixed_noise(len);
+    let (_, sent) = predict_from(&mut client, &cond, &noise, spec.horizon).await;
+    assert_close(&sent.values, &reference_actions(&manifest, &noise, &cond));
+    half.stop().await.unwrap();
+
+    let zero = start_policy(&model_flags(
+        bundle.path(),
+        &runtime,
+        &["--noise-scale", "0"],
+    ))
+    .await;
+    let mut client = PolicyServiceClient::new(zero.channel().await);
+    let a = client.predict(predict_request(&cond, 42)).await.unwrap();
+    let b = client.predict(predict_request(&cond, 43)).await.unwrap();
+    let (a, b) = (actions_of(a.into_inner()), actions_of(b.into_inner()));
+    assert_eq!(a, b, "at scale 0 the seed must not matter");
+    assert_close(&a, &reference_actions(&manifest, &vec![0.0; len], &cond));
+    zero.stop().await.unwrap();
 }

@@ -90,6 +90,13 @@ def positive_float(text: str) -> float:
     return value
 
 
+def non_negative_float(text: str) -> float:
+    value = float(text)
+    if not (np.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
 def three_metres(text: str, names: str) -> tuple[float, float, float]:
     try:
         values = tuple(float(v) for v in text.split(","))
@@ -412,6 +419,14 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         metavar="N",
         help="DDIM steps per prediction in the policy service (its --ddim-steps; default: the"
         " bundle's scheduler.num_inference_steps)",
+    )
+    evaluation.add_argument(
+        "--noise-scale",
+        type=non_negative_float,
+        default=None,
+        metavar="S",
+        help="standard deviation of the policy service's initial noise (its --noise-scale;"
+        " default: its own, 1, the trained process; 0 gives one chunk per observation)",
     )
 
 

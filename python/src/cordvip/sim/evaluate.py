@@ -164,10 +164,22 @@ class EvalOptions:
     blend: str = BLENDS[0]
     # The policy service's --ddim-steps; None keeps the bundle's scheduler.num_inference_steps.
     ddim_steps: int | None = None
+    # The policy service's --noise-scale; None keeps its default (the trained N(0, 1)).
+    noise_scale: float | None = None
 
     @property
     def tracks_poses(self) -> bool:
         return self.sim_poses == "tracked"
+
+    @property
+    def policy_flags(self) -> list[str]:
+        """What the policy service is started with beyond its listen address and bundle."""
+        flags = []
+        if self.ddim_steps is not None:
+            flags += ["--ddim-steps", str(self.ddim_steps)]
+        if self.noise_scale is not None:
+            flags += ["--noise-scale", repr(self.noise_scale)]
+        return flags
 
     @property
     def seeds(self) -> list[int]:
@@ -256,6 +268,7 @@ def options_from_args(args: argparse.Namespace) -> EvalOptions:
         sim_poses=args.sim_poses,
         blend=args.blend,
         ddim_steps=args.ddim_steps,
+        noise_scale=args.noise_scale,
     )
 
 
@@ -468,6 +481,7 @@ def write_results(
         "sim_poses": options.sim_poses,
         "blend": options.blend,
         "ddim_steps": options.ddim_steps,
+        "noise_scale": options.noise_scale,
         "methods": [
             {
                 "name": m.name,
@@ -619,11 +633,11 @@ def served_stack(
     method: Method,
     log_dir: Path,
     track_poses: bool = False,
-    ddim_steps: int | None = None,
+    policy_flags: Sequence[str] = (),
 ) -> Iterator[Stack]:
     """The four services of `method` (five with `track_poses`: the pose tracker too) on free
-    loopback ports, each SERVING; stopped on exit, the gateway first. `ddim_steps` replaces
-    the bundle's DDIM step count in the policy service."""
+    loopback ports, each SERVING; stopped on exit, the gateway first. `policy_flags` are added
+    to the policy service's command line."""
     address = {name: f"127.0.0.1:{free_loopback_port()}" for name in SERVICES}
     bundle = method.bundle.resolve()
     commands = {
@@ -631,7 +645,7 @@ def served_stack(
         "pose_tracker": [binary, "serve", "pose-tracker", "--listen", address["pose_tracker"]],
         "encoder": [binary, "serve", "encoder", "--listen", address["encoder"], "--bundle", bundle],
         "policy": [binary, "serve", "policy", "--listen", address["policy"], "--bundle", bundle,
-                   *(["--ddim-steps", str(ddim_steps)] if ddim_steps is not None else [])],
+                   *policy_flags],
         "gateway": [
             binary, "serve", "gateway", "--listen", address["gateway"],
             "--pointcloud", address["pointcloud"], "--encoder", address["encoder"],
@@ -760,7 +774,7 @@ def evaluate_method(
     results = []
     logs, reports = options.out / "logs" / method.name, options.out / "reports" / method.name
     with served_stack(
-        options.binary, method, logs, options.tracks_poses, options.ddim_steps
+        options.binary, method, logs, options.tracks_poses, options.policy_flags
     ) as stack:
         for task in method.tasks:
             episodes = []
