@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cordvip.sim.cell import Cell
 from cordvip.sim.cli import EXIT_USAGE, build_parser, main
 from cordvip.sim.evaluate import (
     MANIFEST_FILE,
@@ -33,7 +34,9 @@ from cordvip.sim.evaluate import (
     wilson_interval,
     write_plots,
 )
-from cordvip.sim.objects import ASSETS_DIR
+from cordvip.sim.objects import ASSETS_DIR, TOY
+from cordvip.sim.tasks import HOME_JOINTS, PickPlace
+from cordvip.train.dataset.zarr_store import read_dataset
 
 SHIPPED_BUNDLE = ASSETS_DIR / "bundles" / "pickplace-small"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -458,17 +461,19 @@ def started_so_far(tmp_path: Path) -> list[dict]:
 
 
 @pytest.mark.parametrize(
-    ("sim_poses", "blend"), [("ground-truth", "latest"), ("tracked", "commit")]
+    ("sim_poses", "blend", "record"),
+    [("ground-truth", "latest", True), ("tracked", "commit", False)],
 )
 def test_eval_runs_the_shipped_bundle_through_the_served_stack(
-    edge_binary_with, tmp_path, capsys, sim_poses, blend
+    edge_binary_with, tmp_path, capsys, sim_poses, blend, record
 ):
     cordvip_binary = edge_binary_with("commit")
     out = tmp_path / "out"
     argv = ["eval", "--bundle", f"cordvip={SHIPPED_BUNDLE}", "--task", "pickplace",
             "--trials", "1", "--seed", "0", "--object-points", "bowl=200", "--max-steps", "20",
             "--binary", str(cordvip_binary), "--out", str(out),
-            "--sim-poses", sim_poses, "--blend", blend]  # fmt: skip
+            "--sim-poses", sim_poses, "--blend", blend,
+            *(["--record-trials"] if record else [])]  # fmt: skip
     assert main(argv) == 0, capsys.readouterr().err
     document = json.loads((out / "results.json").read_text())
     assert (document["sim_poses"], document["blend"]) == (sim_poses, blend)
@@ -487,3 +492,16 @@ def test_eval_runs_the_shipped_bundle_through_the_served_stack(
     # With tracked poses the gateway asks the pose tracker every step after the first.
     assert ("pose_tracker" in stages) == (sim_poses == "tracked")
     assert "| cordvip | pickplace |" in (out / "results.md").read_text()
+    recording = out / "recordings" / "cordvip" / "pickplace.zarr"
+    assert recording.exists() == record == document["record_trials"]
+    if record:
+        rollout = read_dataset(recording, ["joint_state", "joint_action", "object_pose"])
+        # One episode, a frame per capture (one a control period, from before the first chunk
+        # came to after the last step), starting at home with the toy where seed 0 puts it.
+        [frames] = rollout.episode_ends
+        assert frames >= episode["steps"]
+        np.testing.assert_allclose(rollout.arrays["joint_state"][0], HOME_JOINTS, atol=1e-3)
+        cell = Cell(PickPlace.objects)
+        PickPlace().reset(cell, 0)
+        toy_at_start = cell.object_in_base(TOY.object_id)[:3, 3]
+        np.testing.assert_allclose(rollout.arrays["object_pose"][0, :3], toy_at_start, atol=1e-3)

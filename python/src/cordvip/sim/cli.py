@@ -428,6 +428,12 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         help="standard deviation of the policy service's initial noise (its --noise-scale;"
         " default: its own, 1, the trained process; 0 gives one chunk per observation)",
     )
+    evaluation.add_argument(
+        "--record-trials",
+        action="store_true",
+        help="record every trial as the edge records demonstrations (joint states, actions, the"
+        " first object's pose) into OUT/recordings/METHOD/TASK.zarr, one episode per seed",
+    )
 
 
 def serve(args: argparse.Namespace) -> int:

@@ -12,7 +12,9 @@ deadline of its own, the progress bar moves per trial, and a stack process that 
 after the trial it broke instead of turning every later trial into a silent failure.
 
 OUT/results.json, OUT/results.md, OUT/success.png and OUT/latency.png hold the results;
-OUT/reports/ every edge report and OUT/logs/ every process's output.
+OUT/reports/ every edge report and OUT/logs/ every process's output; with `record_trials`,
+OUT/recordings/METHOD/TASK.zarr every trial's rollout, recorded by the edge as it records
+demonstrations, one episode per seed in seed order.
 """
 
 from __future__ import annotations
@@ -166,6 +168,8 @@ class EvalOptions:
     ddim_steps: int | None = None
     # The policy service's --noise-scale; None keeps its default (the trained N(0, 1)).
     noise_scale: float | None = None
+    # Each trial recorded by the edge (joint states and actions, the first object's pose).
+    record_trials: bool = False
 
     @property
     def tracks_poses(self) -> bool:
@@ -269,6 +273,7 @@ def options_from_args(args: argparse.Namespace) -> EvalOptions:
         blend=args.blend,
         ddim_steps=args.ddim_steps,
         noise_scale=args.noise_scale,
+        record_trials=args.record_trials,
     )
 
 
@@ -482,6 +487,7 @@ def write_results(
         "blend": options.blend,
         "ddim_steps": options.ddim_steps,
         "noise_scale": options.noise_scale,
+        "record_trials": options.record_trials,
         "methods": [
             {
                 "name": m.name,
@@ -716,8 +722,10 @@ def run_trial(
     seed: int,
     report: Path,
     log: Path,
+    recording: Path | None = None,
 ) -> dict[str, Any]:
-    """One episode of the edge agent against the stack; the checked episode of its report."""
+    """One episode of the edge agent against the stack; the checked episode of its report.
+    With `recording`, the edge appends the episode to that zarr dataset."""
     report.parent.mkdir(parents=True, exist_ok=True)
     report.unlink(missing_ok=True)  # a report left by an earlier run must not pass for this one
     command = [options.binary, "edge", "--drivers", "sim", "--sim", f"http://{sim_address}",
@@ -728,6 +736,8 @@ def run_trial(
     if options.tracks_poses:
         command += ["--sim-poses", "tracked"]
     command += ["--blend", options.blend]
+    if recording is not None:
+        command += ["--record", recording, "--episode-id", f"{task}-seed-{seed}"]
     with Child(f"edge {task} seed {seed}", command, log) as edge:
         status = edge.wait(trial_timeout_s(task, options.max_steps))
     # A service that died explains a failed edge run better than the edge's own log does.
@@ -773,6 +783,7 @@ def evaluate_method(
     progress.note(f"{method.name}: starting the stack on {method.bundle}")
     results = []
     logs, reports = options.out / "logs" / method.name, options.out / "reports" / method.name
+    recordings = options.out / "recordings" / method.name
     with served_stack(
         options.binary, method, logs, options.tracks_poses, options.policy_flags
     ) as stack:
@@ -788,6 +799,7 @@ def evaluate_method(
                     seed,
                     report=reports / f"{name}.json",
                     log=logs / f"edge-{name}.log",
+                    recording=recordings / f"{task}.zarr" if options.record_trials else None,
                 )
                 episodes.append(episode)
                 verdict = "success" if episode["success"] else "failure"
