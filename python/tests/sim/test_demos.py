@@ -202,6 +202,15 @@ def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_pa
     assert not (tmp_path / "run").exists()
 
 
+def test_another_action_lookahead_is_refused_where_the_agent_records(tmp_path, capsys):
+    run = ["make-bundle", "--demos", "1", "--out", str(tmp_path / "run")]
+    assert main([*run, "--action-lookahead-frames", "1", "--record-via", "edge"]) == EXIT_USAGE
+    assert "--action-lookahead-frames needs --record-via in-process" in capsys.readouterr().err
+    assert main([*run, "--action-lookahead-frames", "0"]) == EXIT_USAGE
+    assert "--action-lookahead-frames must be at least 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_missing_binary_says_how_to_build_it(tmp_path, monkeypatch):
     with pytest.raises(DemoError, match=BUILD_COMMAND):
         find_cordvip_binary(tmp_path / "cordvip")
@@ -216,6 +225,7 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
             "--attention-ff-dim", "64", "--contact-head-hidden", "64",
             "--coordination-head-hidden", "32", "--down-dims", "16,32"]  # fmt: skip
     argv = ["make-bundle", "--task", "pickplace", "--demos", "1", "--recovery-demos", "1",
+            "--action-lookahead-frames", "1",
             "--out", str(out), "--steps", "2", "--batch-size", "8", "--train-batch-size", "4",
             "--freeze-frame-encoder", "--cordvip", str(cordvip_binary), "--no-progress",
             *tiny]  # fmt: skip
@@ -229,6 +239,13 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
     [recovery_seed] = recorded["recovery_seeds"]
     assert recovery_seed >= RECOVERY_SEED_OFFSET
     assert record["stages"]["dataset"]["seeds"] == [0, recovery_seed]
+    assert record["stages"]["dataset"]["action_lookahead_frames"] == 1
+    # Each action is the state one frame on, within each episode (its last frame: its own).
+    data = read_dataset(out / "data.zarr", ["joint_state", "joint_action"])
+    state, action = data.arrays["joint_state"], data.arrays["joint_action"]
+    for start, end in zip([0, *data.episode_ends[:-1]], data.episode_ends, strict=True):
+        np.testing.assert_array_equal(action[start : end - 1], state[start + 1 : end])
+        np.testing.assert_array_equal(action[end - 1], state[end - 1])
     assert record["stages"]["pretrain"]["steps"] == record["stages"]["train"]["steps"] == 2
     pretrain, train = (record["stages"][s]["config"]["train"] for s in ("pretrain", "train"))
     assert (pretrain["batch_size"], train["batch_size"]) == (8, 4)

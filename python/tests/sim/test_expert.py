@@ -66,6 +66,8 @@ def test_demo_arrays_follow_the_contract(demo):
         action[:-ACTION_LOOKAHEAD_FRAMES], demo.joint_state[ACTION_LOOKAHEAD_FRAMES:]
     )
     np.testing.assert_array_equal(action[-1], demo.joint_state[-1])
+    np.testing.assert_array_equal(demo.actions_ahead(1)[:-1], demo.joint_state[1:])
+    np.testing.assert_array_equal(demo.actions_ahead(ACTION_LOOKAHEAD_FRAMES), action)
     # The hand closes on the toy: the index MCP moves from open toward the grasp.
     assert demo.joint_state[:, 1].max() > 1.0
 

@@ -66,6 +66,7 @@ from cordvip.sim.track_check import RESULTS_FILE as TRACK_RESULTS_FILE
 from cordvip.sim.track_check import markdown_table as track_markdown
 from cordvip.sim.track_check import run_track_check
 from cordvip.train.config import METHODS, PRESETS
+from cordvip.train.dataset.synthetic import ACTION_LOOKAHEAD_FRAMES
 from cordvip.train.dataset.zarr_store import DatasetError
 from cordvip.v1 import sim_pb2, sim_pb2_grpc
 
@@ -271,6 +272,14 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
         help="also this many PickPlace demonstrations recorded from a missed first grasp on"
         f" (its aim {RECOVERY_AIM_ERROR_M[0]:g}-{RECOVERY_AIM_ERROR_M[1]:g} m off), on seeds"
         f" from the first seed + {RECOVERY_SEED_OFFSET} (default 0)",
+    )
+    bundle.add_argument(
+        "--action-lookahead-frames",
+        type=int,
+        default=ACTION_LOOKAHEAD_FRAMES,
+        metavar="K",
+        help="each frame's action is the measured joint state K frames on (default"
+        f" {ACTION_LOOKAHEAD_FRAMES}, the authors'; in-process recording only)",
     )
     bundle.add_argument(
         "--record-via",
@@ -623,6 +632,7 @@ def make_bundle(args: argparse.Namespace, argv: list[str]) -> int:
         out=args.out,
         first_seed=args.first_seed,
         recovery_demos=args.recovery_demos,
+        action_lookahead_frames=args.action_lookahead_frames,
         record_via=args.record_via,
         preset=args.preset,
         method=args.method,

@@ -42,6 +42,7 @@ from cordvip.sim.objects import ASSETS_DIR
 from cordvip.sim.server import encode_intrinsics, encode_pose, object_models
 from cordvip.sim.tasks import TASKS, Task
 from cordvip.train.config import JOINT_DIM
+from cordvip.train.dataset.synthetic import ACTION_LOOKAHEAD_FRAMES
 from cordvip.train.dataset.zarr_store import write_dataset
 from cordvip.v1 import pointcloud_pb2, pointcloud_pb2_grpc, types_pb2
 
@@ -581,6 +582,8 @@ class DatasetSummary:
     # How the demonstrations were recorded: "in-process" (record_demos) or "edge"
     # (cordvip.sim.edge_demos).
     recorded_via: str = "in-process"
+    # Each frame's action is the measured state this many frames on.
+    action_lookahead_frames: int = ACTION_LOOKAHEAD_FRAMES
 
     @property
     def frames(self) -> int:
@@ -601,6 +604,7 @@ class DatasetSummary:
             "hand_sampling_mode": self.hand_sampling_mode,
             "pointcloud_service": self.pointcloud_service,
             "recorded_via": self.recorded_via,
+            "action_lookahead_frames": self.action_lookahead_frames,
             "wall_s": round(self.wall_s, 1),
         }
 
@@ -625,8 +629,11 @@ def build_dataset(
     binary: Path,
     settings: CloudSettings = CloudSettings(),
     log: Log = _quiet,
+    action_lookahead_frames: int = ACTION_LOOKAHEAD_FRAMES,
 ) -> DatasetSummary:
-    """Writes `demos` to `path` in the authors' layout, clouds made by the service `binary`."""
+    """Writes `demos` to `path` in the authors' layout, clouds made by the service `binary`.
+    Each frame's action is the measured state `action_lookahead_frames` frames on (the authors'
+    2 by default)."""
     if not demos.episodes:
         raise DemoError("no demonstrations to build a dataset from")
     if settings.hand_sampling_mode not in MODES:
@@ -666,7 +673,9 @@ def build_dataset(
         "object_point_cloud": np.concatenate([e.object_point_cloud for e in per_episode]),
         "contact_map": np.concatenate([e.contact_map for e in per_episode]),
         "joint_state": np.concatenate([e.joint_state for e in demos.episodes]),
-        "joint_action": np.concatenate([e.joint_action for e in demos.episodes]),
+        "joint_action": np.concatenate(
+            [e.actions_ahead(action_lookahead_frames) for e in demos.episodes]
+        ),
         "object_pose": np.concatenate([e.object_poses[moved_object] for e in demos.episodes]),
     }
     if settings.scene_points:
@@ -685,6 +694,7 @@ def build_dataset(
         hand_sampling_mode=settings.hand_sampling_mode,
         pointcloud_service=description,
         wall_s=time.perf_counter() - started,
+        action_lookahead_frames=action_lookahead_frames,
     )
     # Provenance beside the arrays; readers of the authors' layout ignore extra attributes.
     zarr.open_group(store=str(path), mode="r+").attrs["cordvip_sim_demos"] = summary.to_dict()

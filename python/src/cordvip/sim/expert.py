@@ -442,7 +442,11 @@ class Episode:
     @property
     def joint_action(self) -> np.ndarray:
         """The authors' action: the measured state ACTION_LOOKAHEAD_FRAMES steps later."""
-        ahead = np.minimum(np.arange(self.steps) + ACTION_LOOKAHEAD_FRAMES, self.steps - 1)
+        return self.actions_ahead(ACTION_LOOKAHEAD_FRAMES)
+
+    def actions_ahead(self, frames: int) -> np.ndarray:
+        """The measured state `frames` steps later (the last frames take the final state)."""
+        ahead = np.minimum(np.arange(self.steps) + frames, self.steps - 1)
         return self.joint_state[ahead]
 
 

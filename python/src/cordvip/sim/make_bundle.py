@@ -47,6 +47,7 @@ from cordvip.sim.edge_demos import record_dataset_via_edge
 from cordvip.sim.tasks import TASKS
 from cordvip.train.cli import MODEL_FLAGS, TRAIN_FLAGS, run_config_from_args
 from cordvip.train.config import preset_configs
+from cordvip.train.dataset.synthetic import ACTION_LOOKAHEAD_FRAMES
 from cordvip.train.export import export_bundle, read_manifest
 from cordvip.train.workspace import CHECKPOINT_FILE, ENCODER_FILE, Workspace
 
@@ -70,6 +71,9 @@ class BundleOptions:
     # More demonstrations, each from a missed first grasp on (`record_demos(recovery=True)`),
     # on seeds from first_seed + RECOVERY_SEED_OFFSET; in-process recording only.
     recovery_demos: int = 0
+    # Each frame's action is the measured state this many frames on: the authors' 2, or the
+    # frames by which the cell's servos lag their targets; in-process recording only.
+    action_lookahead_frames: int = ACTION_LOOKAHEAD_FRAMES
     record_via: str = "in-process"
     preset: str = "small"
     method: str = "cordvip"
@@ -221,6 +225,16 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         raise DemoError(f"--recovery-demos must not be negative, got {options.recovery_demos}")
     if options.recovery_demos and options.record_via != "in-process":
         raise DemoError("--recovery-demos needs --record-via in-process")
+    if options.action_lookahead_frames < 1:
+        raise DemoError(
+            f"--action-lookahead-frames must be at least 1, got {options.action_lookahead_frames}"
+        )
+    if (
+        options.action_lookahead_frames != ACTION_LOOKAHEAD_FRAMES
+        and options.record_via != "in-process"
+    ):
+        # The agent's recorder applies the authors' rule itself.
+        raise DemoError("--action-lookahead-frames needs --record-via in-process")
     binary = find_cordvip_binary(options.cordvip)
     if options.threads is not None:
         torch.set_num_threads(options.threads)
@@ -289,7 +303,14 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         else:
             recorded(demos.seeds, demos.skipped_seeds)
         log(f"== build {data} with the point-cloud service ({shown_path(binary)})")
-        summary = build_dataset(data, demos, binary, settings, log=log)
+        summary = build_dataset(
+            data,
+            demos,
+            binary,
+            settings,
+            log=log,
+            action_lookahead_frames=options.action_lookahead_frames,
+        )
     record["stages"]["dataset"] = {**summary.to_dict(), "path": DATA_DIR}
     save("dataset built")
 
