@@ -39,7 +39,7 @@ import numpy as np
 
 import cordvip.sim  # noqa: F401 - chooses the OpenGL back end before mujoco is imported
 from cordvip.sim.cell import DEFAULT_CAMERA_EYE_M, camera_looking_at_workspace
-from cordvip.sim.demos import BUILD_COMMAND, DemoError, find_cordvip_binary, free_loopback_port
+from cordvip.sim.demos import BUILD_COMMAND, DemoError, find_cordvip_binary, free_loopback_ports
 from cordvip.sim.server import DEFAULT_REAL_TIME_FACTOR, start_server
 from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
 
@@ -644,7 +644,10 @@ def served_stack(
     """The four services of `method` (five with `track_poses`: the pose tracker too) on free
     loopback ports, each SERVING; stopped on exit, the gateway first. `policy_flags` are added
     to the policy service's command line."""
-    address = {name: f"127.0.0.1:{free_loopback_port()}" for name in SERVICES}
+    address = {
+        name: f"127.0.0.1:{port}"
+        for name, port in zip(SERVICES, free_loopback_ports(len(SERVICES)), strict=True)
+    }
     bundle = method.bundle.resolve()
     commands = {
         "pointcloud": [binary, "serve", "pointcloud", "--listen", address["pointcloud"]],
