@@ -77,7 +77,7 @@ def test_the_dataset_has_the_authors_layout(demos, dataset):
     assert {k: v.shape for k, v in data.arrays.items()} == expected
     for key, values in (
         ("joint_state", [e.joint_state for e in demos.episodes]),
-        ("joint_action", [e.joint_action for e in demos.episodes]),
+        ("joint_action", [e.actions_ahead() for e in demos.episodes]),
         ("object_pose", [e.object_poses["toy"] for e in demos.episodes]),
     ):
         np.testing.assert_allclose(data.arrays[key], np.concatenate(values), atol=1e-6)

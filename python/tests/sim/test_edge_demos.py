@@ -105,8 +105,8 @@ def test_actions_are_the_state_two_frames_on_as_the_in_process_recorder_writes_t
     state, action = data.arrays["joint_state"], data.arrays["joint_action"]
     for start, end in data.episode_bounds():
         frames = end - start
-        # The authors' rule, which `Episode.joint_action` also applies, within the episode: the
-        # last frames, with none ACTION_LOOKAHEAD_FRAMES on, take its final state.
+        # The authors' rule, which `Episode.actions_ahead` applies by default, within the
+        # episode: the last frames, with none ACTION_LOOKAHEAD_FRAMES on, take its final state.
         ahead = np.minimum(np.arange(frames) + ACTION_LOOKAHEAD_FRAMES, frames - 1)
         np.testing.assert_array_equal(action[start:end], state[start:end][ahead])
         # The robot moves, so the look-ahead is not the state it was recorded with.

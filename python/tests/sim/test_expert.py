@@ -61,13 +61,12 @@ def test_demo_arrays_follow_the_contract(demo):
     np.testing.assert_allclose(np.linalg.norm(demo.object_poses["toy"][:, 3:], axis=1), 1.0)
     # The authors' action: the state ACTION_LOOKAHEAD_FRAMES steps ahead, the last frames
     # repeating the final state.
-    action = demo.joint_action
+    action = demo.actions_ahead()
     np.testing.assert_array_equal(
         action[:-ACTION_LOOKAHEAD_FRAMES], demo.joint_state[ACTION_LOOKAHEAD_FRAMES:]
     )
     np.testing.assert_array_equal(action[-1], demo.joint_state[-1])
     np.testing.assert_array_equal(demo.actions_ahead(1)[:-1], demo.joint_state[1:])
-    np.testing.assert_array_equal(demo.actions_ahead(ACTION_LOOKAHEAD_FRAMES), action)
     # The hand closes on the toy: the index MCP moves from open toward the grasp.
     assert demo.joint_state[:, 1].max() > 1.0
 
@@ -76,7 +75,7 @@ def test_demo_goes_through_the_training_layout(demo, tmp_path: Path):
     path = tmp_path / "demo.zarr"
     data = {
         "joint_state": demo.joint_state,
-        "joint_action": demo.joint_action,
+        "joint_action": demo.actions_ahead(),
         "object_pose": demo.object_poses["toy"],
     }
     write_dataset(path, data, [demo.steps])
@@ -130,7 +129,7 @@ def test_an_episode_cut_at_the_miss_starts_there(recovered):
     toy_poses = recovered.object_poses["toy"]
     np.testing.assert_array_equal(cut.object_poses["toy"], toy_poses[missed_at:])
     # The authors' action is taken within the cut episode, as if it had been recorded alone.
-    np.testing.assert_array_equal(cut.joint_action, recovered.joint_action[missed_at:])
+    np.testing.assert_array_equal(cut.actions_ahead(), recovered.actions_ahead()[missed_at:])
     assert cut.missed_grasps_at == [0]
     with pytest.raises(ValueError, match="outside the episode"):
         recovered.since(recovered.steps)

@@ -8,9 +8,10 @@ and the fingers ("grasp point") through damped-least-squares inverse kinematics 
 Jacobians; the hand moves between fixed grasp synergies.
 
 Recording (`run_episode`) keeps every step in memory: the measured joint state, the commanded
-targets, the object poses and the authors' `joint_action` (the measured state
-`ACTION_LOOKAHEAD_FRAMES` frames later). Writing demonstrations into the zarr layout is the
-edge agent's recording path, which builds the point clouds with the point-cloud service.
+targets and the object poses; `Episode.actions_ahead` gives the authors' `joint_action` (the
+measured state `ACTION_LOOKAHEAD_FRAMES` frames later). Writing demonstrations into the zarr
+layout is the edge agent's recording path, which builds the point clouds with the point-cloud
+service.
 """
 
 from __future__ import annotations
@@ -439,13 +440,9 @@ class Episode:
             missed_grasps_at=[at - step for at in self.missed_grasps_at if at >= step],
         )
 
-    @property
-    def joint_action(self) -> np.ndarray:
-        """The authors' action: the measured state ACTION_LOOKAHEAD_FRAMES steps later."""
-        return self.actions_ahead(ACTION_LOOKAHEAD_FRAMES)
-
-    def actions_ahead(self, frames: int) -> np.ndarray:
-        """The measured state `frames` steps later (the last frames take the final state)."""
+    def actions_ahead(self, frames: int = ACTION_LOOKAHEAD_FRAMES) -> np.ndarray:
+        """The measured state `frames` steps later, the last frames taking the final state:
+        by default the authors' action (ACTION_LOOKAHEAD_FRAMES)."""
         ahead = np.minimum(np.arange(self.steps) + frames, self.steps - 1)
         return self.joint_state[ahead]
 
