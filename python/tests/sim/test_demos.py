@@ -18,6 +18,9 @@ from cordvip.sim.cell import quat_to_rotation
 from cordvip.sim.cli import EXIT_USAGE, main
 from cordvip.sim.demos import (
     BUILD_COMMAND,
+    PUSH_OFFSET_M,
+    PUSH_START_STEPS,
+    PUSHED_SEED_OFFSET,
     RECOVERY_AIM_ERROR_M,
     RECOVERY_SEED_OFFSET,
     SIM_SCENE_CROP_MAX_M,
@@ -25,6 +28,7 @@ from cordvip.sim.demos import (
     CloudSettings,
     DemoError,
     PointCloudService,
+    arm_push,
     build_dataset,
     find_cordvip_binary,
     interaction_clouds,
@@ -175,7 +179,7 @@ def test_a_refused_request_names_the_problem_and_the_service_stops(demos, cordvi
 
 
 def test_a_recovery_demo_starts_at_the_missed_grasp():
-    recovery = record_demos("pickplace", 1, first_seed=RECOVERY_SEED_OFFSET, recovery=True)
+    recovery = record_demos("pickplace", 1, first_seed=RECOVERY_SEED_OFFSET, kind="recovery")
     [episode] = recovery.episodes
     aim_error_m = recovery_aim_error(episode.seed)
     assert aim_error_m[2] == 0.0
@@ -191,14 +195,39 @@ def test_a_recovery_demo_starts_at_the_missed_grasp():
     assert recovery.seeds == [RECOVERY_SEED_OFFSET + len(recovery.skipped_seeds)]
 
 
+def test_a_pushed_demo_starts_with_the_arm_pushed_off_the_path():
+    pushed = record_demos("pickplace", 1, first_seed=PUSHED_SEED_OFFSET, kind="pushed")
+    [episode] = pushed.episodes
+    push = arm_push(episode.seed)
+    assert push.offset_m[2] == 0.0
+    assert PUSH_OFFSET_M[0] <= np.linalg.norm(push.offset_m) <= PUSH_OFFSET_M[1]
+    assert PUSH_START_STEPS[0] <= push.start_step <= PUSH_START_STEPS[1]
+    assert episode.success, episode.measures
+    # Kept from the push's peak on: the expert's own episode of that seed, less its first
+    # frames, and with the arm elsewhere at the start.
+    nominal = record_demos("pickplace", 1, first_seed=episode.seed).episodes[0]
+    assert episode.steps == nominal.steps - push.recovering_from
+    start_off_rad = episode.joint_state[0] - nominal.joint_state[push.recovering_from]
+    assert np.abs(start_off_rad[16:]).max() > 0.01
+    arm_end_rad = episode.joint_state[-1, 16:]
+    np.testing.assert_allclose(arm_end_rad, nominal.joint_state[-1, 16:], atol=0.01)
+    assert pushed.seeds == [PUSHED_SEED_OFFSET + len(pushed.skipped_seeds)]
+    with pytest.raises(DemoError, match="kind 'shoved' is not one of nominal, recovery, pushed"):
+        record_demos("pickplace", 1, kind="shoved")
+
+
 def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_path, capsys):
     with pytest.raises(DemoError, match="grasps again after a miss"):
-        record_demos("flipcup", 1, recovery=True)
+        record_demos("flipcup", 1, kind="recovery")
     run = ["make-bundle", "--demos", "1", "--out", str(tmp_path / "run")]
     assert main([*run, "--recovery-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
     assert "--recovery-demos needs --record-via in-process" in capsys.readouterr().err
     assert main([*run, "--recovery-demos", "-1"]) == EXIT_USAGE
     assert "--recovery-demos must not be negative" in capsys.readouterr().err
+    assert main([*run, "--pushed-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
+    assert "--pushed-demos needs --record-via in-process" in capsys.readouterr().err
+    assert main([*run, "--pushed-demos", "-2"]) == EXIT_USAGE
+    assert "--pushed-demos must not be negative, got -2" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
 
 
@@ -225,7 +254,7 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
             "--attention-ff-dim", "64", "--contact-head-hidden", "64",
             "--coordination-head-hidden", "32", "--down-dims", "16,32"]  # fmt: skip
     argv = ["make-bundle", "--task", "pickplace", "--demos", "1", "--recovery-demos", "1",
-            "--action-lookahead-frames", "1",
+            "--pushed-demos", "1", "--action-lookahead-frames", "1",
             "--out", str(out), "--steps", "2", "--batch-size", "8", "--train-batch-size", "4",
             "--freeze-frame-encoder", "--cordvip", str(cordvip_binary), "--no-progress",
             *tiny]  # fmt: skip
@@ -238,7 +267,9 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
     assert recorded["seeds"] == [0]
     [recovery_seed] = recorded["recovery_seeds"]
     assert recovery_seed >= RECOVERY_SEED_OFFSET
-    assert record["stages"]["dataset"]["seeds"] == [0, recovery_seed]
+    [pushed_seed] = recorded["pushed_seeds"]
+    assert pushed_seed >= PUSHED_SEED_OFFSET
+    assert record["stages"]["dataset"]["seeds"] == [0, recovery_seed, pushed_seed]
     assert record["stages"]["dataset"]["action_lookahead_frames"] == 1
     # Each action is the state one frame on, within each episode (its last frame: its own).
     data = read_dataset(out / "data.zarr", ["joint_state", "joint_action"])

@@ -8,13 +8,15 @@ import pytest
 import cordvip.sim  # noqa: F401 - sets the OpenGL back end before mujoco loads
 from cordvip.sim.cell import ROBOT_URDF, read_joint_limits
 from cordvip.sim.expert import (
+    APPROACH_SPEED_M_PER_S,
     TOY_GRASP,
     ArmInverseKinematics,
+    ArmPush,
     Waypoint,
     palm_down,
     run_episode,
 )
-from cordvip.sim.tasks import HOME_JOINTS, TASKS
+from cordvip.sim.tasks import CONTROL_PERIOD_S, HOME_JOINTS, TASKS
 from cordvip.train.dataset.synthetic import ACTION_LOOKAHEAD_FRAMES
 from cordvip.train.dataset.zarr_store import read_dataset, write_dataset
 
@@ -133,3 +135,47 @@ def test_an_episode_cut_at_the_miss_starts_there(recovered):
     assert cut.missed_grasps_at == [0]
     with pytest.raises(ValueError, match="outside the episode"):
         recovered.since(recovered.steps)
+
+
+def test_a_push_ramps_up_then_goes_back_at_the_approach_speed():
+    push = ArmPush(start_step=2, offset_m=np.array([0.0, 0.04, 0.0]), ramp_steps=2)
+    assert push.recovering_from == 4
+    offsets_m = np.array([push.offset_at(step)[1] for step in range(10)])
+    back_m_per_step = APPROACH_SPEED_M_PER_S * CONTROL_PERIOD_S
+    np.testing.assert_allclose(
+        offsets_m,
+        [0.0, 0.0, 0.02, 0.04, 0.04 - back_m_per_step, 0.04 - 2 * back_m_per_step, 0, 0, 0, 0],
+        atol=1e-12,
+    )
+    np.testing.assert_array_equal(ArmPush(0, np.zeros(3)).offset_at(5), 0.0)
+
+
+# Toward the robot: away from the toy's side, so the pushed hand does not sweep it.
+PUSH = ArmPush(start_step=3, offset_m=np.array([0.0, 0.04, 0.0]))
+PUSH_COMPARED_FRAMES = 12
+
+
+def test_a_pushed_arm_is_brought_back_to_the_path_and_grasps(demo, ik):
+    pushed = run_episode("pickplace", 1, ik, push=PUSH)
+    assert pushed.success, pushed.measures
+
+    def grasp_points_m(joints: np.ndarray) -> np.ndarray:
+        return np.array([ik.palm_point(q, TOY_GRASP.point_in_palm_m)[0] for q in joints])
+
+    # The script's waypoints do not depend on the arm: step by step the two episodes aim alike
+    # until the hand reaches the toy.
+    frames = PUSH_COMPARED_FRAMES
+    commanded_off_m = grasp_points_m(pushed.commanded[:frames]) - grasp_points_m(
+        demo.commanded[:frames]
+    )
+    # Until the push the targets are the expert's own; at its peak they are the whole push off.
+    np.testing.assert_allclose(commanded_off_m[: PUSH.start_step], 0.0, atol=1e-4)
+    np.testing.assert_allclose(commanded_off_m[PUSH.recovering_from - 1], PUSH.offset_m, atol=1e-3)
+    # The arm followed: the first frame of the way back observes the hand pushed off.
+    measured_off_m = grasp_points_m(pushed.joint_state[:frames]) - grasp_points_m(
+        demo.joint_state[:frames]
+    )
+    assert measured_off_m[PUSH.recovering_from, 1] > 0.75 * PUSH.offset_m[1]
+    # Three steps at the approach speed take 4 cm back: the path is the expert's again.
+    back = PUSH.recovering_from + 3
+    np.testing.assert_allclose(commanded_off_m[back:], 0.0, atol=1e-3)

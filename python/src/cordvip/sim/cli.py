@@ -34,6 +34,9 @@ from cordvip.sim.cell import (
 )
 from cordvip.sim.demos import (
     DEFAULT_STATIC_OBJECT_POINTS,
+    PUSH_OFFSET_M,
+    PUSH_START_STEPS,
+    PUSHED_SEED_OFFSET,
     RECORD_VIA,
     RECOVERY_AIM_ERROR_M,
     RECOVERY_SEED_OFFSET,
@@ -272,6 +275,15 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
         help="also this many PickPlace demonstrations recorded from a missed first grasp on"
         f" (its aim {RECOVERY_AIM_ERROR_M[0]:g}-{RECOVERY_AIM_ERROR_M[1]:g} m off), on seeds"
         f" from the first seed + {RECOVERY_SEED_OFFSET} (default 0)",
+    )
+    bundle.add_argument(
+        "--pushed-demos",
+        type=int,
+        default=0,
+        help="also this many demonstrations recorded from a push of the arm off the expert's"
+        f" path on ({PUSH_OFFSET_M[0]:g}-{PUSH_OFFSET_M[1]:g} m, horizontal, from a step in"
+        f" {PUSH_START_STEPS[0]}-{PUSH_START_STEPS[1]}), as the expert brings it back, on seeds"
+        f" from the first seed + {PUSHED_SEED_OFFSET} (default 0)",
     )
     bundle.add_argument(
         "--action-lookahead-frames",
@@ -632,6 +644,7 @@ def make_bundle(args: argparse.Namespace, argv: list[str]) -> int:
         out=args.out,
         first_seed=args.first_seed,
         recovery_demos=args.recovery_demos,
+        pushed_demos=args.pushed_demos,
         action_lookahead_frames=args.action_lookahead_frames,
         record_via=args.record_via,
         preset=args.preset,

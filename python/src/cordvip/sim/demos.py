@@ -38,7 +38,7 @@ from google.protobuf import wrappers_pb2
 
 import cordvip.sim  # noqa: F401 - chooses the OpenGL back end before mujoco is imported
 from cordvip.sim.cell import DEFAULT_IMAGE_SIZE, Cell, pose_matrix, quat_to_rotation
-from cordvip.sim.expert import ArmInverseKinematics, Episode, file_origin, run_episode
+from cordvip.sim.expert import ArmInverseKinematics, ArmPush, Episode, file_origin, run_episode
 from cordvip.sim.objects import ASSETS_DIR
 from cordvip.sim.server import encode_intrinsics, encode_pose, object_models
 from cordvip.sim.tasks import TASKS, Task
@@ -54,16 +54,29 @@ POINTCLOUD_SERVICE_NAME = "cordvip.v1.PointCloudService"
 # How demonstrations are recorded: the expert against a cell in this process (this module), or
 # through the edge agent's recording path (cordvip.sim.edge_demos says what differs).
 RECORD_VIA = ("in-process", "edge")
-# Recovery demonstrations (`record_demos(recovery=True)`): how far off the first grasp aims,
-# m, a length range that PickPlace's grasp mostly misses by (BENCHMARKS.md: it takes 1 cm in
-# most directions, 2 cm in some); the tasks whose expert grasps again; and the random stream
-# beside a seed's placement that draws the aim error.
+# What demonstrations `record_demos` records: the expert's own episodes; episodes from a
+# missed first grasp on ("recovery"); episodes from a push of the arm on ("pushed", ArmPush).
+DEMO_KINDS = ("nominal", "recovery", "pushed")
+# Recovery demonstrations: how far off the first grasp aims, m, a length range that
+# PickPlace's grasp mostly misses by (BENCHMARKS.md: it takes 1 cm in most directions, 2 cm in
+# some); the tasks whose expert grasps again; and the random stream beside a seed's placement
+# that draws the aim error.
 RECOVERY_AIM_ERROR_M = (0.015, 0.035)
 RECOVERY_TASKS = ("pickplace",)
 RECOVERY_RNG_STREAM = 1
-# make-bundle plays recovery demonstrations on seeds from its first seed + this, clear of the
-# demonstrations' own and of the evaluations' (BENCHMARKS.md's start at 100).
+# Pushed demonstrations: how far the arm is pushed, m, horizontally, the range by which a
+# closed-loop policy's grasps were measured off the toy (1.2-6.0 cm, BENCHMARKS.md); the
+# control steps a push may start at, so that it lands while the hand travels to the hover or
+# goes down to the object and is undone before the hand closes; and its random stream.
+PUSH_OFFSET_M = (0.015, 0.05)
+PUSH_START_STEPS = (1, 7)
+PUSH_RNG_STREAM = 2
+# make-bundle plays recovery and pushed demonstrations on seeds from its first seed + these,
+# clear of the demonstrations' own, of each other's and of the evaluations' (BENCHMARKS.md's
+# start at 100).
 RECOVERY_SEED_OFFSET = 10_000
+PUSHED_SEED_OFFSET = 20_000
+EXTRA_DEMO_SEED_OFFSETS = {"recovery": RECOVERY_SEED_OFFSET, "pushed": PUSHED_SEED_OFFSET}
 
 # The authors' static object in two-object tasks (their evaluation script): 200 points.
 DEFAULT_STATIC_OBJECT_POINTS = 200
@@ -136,47 +149,65 @@ def recovery_aim_error(seed: int) -> np.ndarray:
     return length_m * np.array([np.cos(direction_rad), np.sin(direction_rad), 0.0])
 
 
+def arm_push(seed: int) -> ArmPush:
+    """The push of a pushed demonstration: horizontal, its direction, length (within
+    PUSH_OFFSET_M) and start step (within PUSH_START_STEPS) drawn from the seed."""
+    rng = np.random.default_rng([seed, PUSH_RNG_STREAM])
+    direction_rad = rng.uniform(0.0, 2.0 * np.pi)
+    length_m = rng.uniform(*PUSH_OFFSET_M)
+    start_step = int(rng.integers(PUSH_START_STEPS[0], PUSH_START_STEPS[1] + 1))
+    offset_m = length_m * np.array([np.cos(direction_rad), np.sin(direction_rad), 0.0])
+    return ArmPush(start_step, offset_m)
+
+
 def record_demos(
     task_name: str,
     count: int,
     first_seed: int = 0,
     max_seeds: int | None = None,
     log: Log = _quiet,
-    recovery: bool = False,
+    kind: str = "nominal",
 ) -> RecordedDemos:
-    """`count` successful expert episodes from seeds `first_seed`, `first_seed + 1`, ...
+    """`count` successful expert episodes of `kind` from seeds `first_seed`, `first_seed + 1`, ...
 
-    Failed episodes are skipped; more than `max_seeds` (default 2 x count, 6 x with
-    `recovery`) seeds tried is an error, so a broken expert cannot loop for ever.
+    Failed episodes are skipped; more than `max_seeds` (default 2 x count, 6 x for recovery
+    demonstrations) seeds tried is an error, so a broken expert cannot loop for ever.
 
-    With `recovery`, each episode's first grasp aims off by `recovery_aim_error(seed)` and
-    the episode is kept from the step at which the expert finds its hand empty, so that the
-    policy learns to grasp again without learning to aim off; episodes whose first grasp held
-    anyway are skipped too. Only PickPlace's expert retries a grasp.
+    - "recovery": each episode's first grasp aims off by `recovery_aim_error(seed)` and the
+      episode is kept from the step at which the expert finds its hand empty, so that the
+      policy learns to grasp again without learning to aim off; episodes whose first grasp
+      held anyway are skipped too. Only PickPlace's expert retries a grasp.
+    - "pushed": the arm is pushed off the expert's path by `arm_push(seed)` and brought back;
+      the episode is kept from the step at which the whole push is in the observation, so that
+      the policy sees the way back from a state off the path without seeing the push.
     """
     if task_name not in TASKS:
         raise DemoError(f"unknown task {task_name!r} (known: {', '.join(TASKS)})")
     if count <= 0:
         raise DemoError(f"the number of demonstrations must be positive, got {count}")
+    if kind not in DEMO_KINDS:
+        raise DemoError(f"demonstration kind {kind!r} is not one of {', '.join(DEMO_KINDS)}")
+    recovery = kind == "recovery"
     if recovery and task_name not in RECOVERY_TASKS:
         raise DemoError(
             f"{task_name}: recovery demonstrations need an expert that grasps again after a"
             f" miss ({', '.join(RECOVERY_TASKS)})"
         )
     max_seeds = (6 if recovery else 2) * count if max_seeds is None else max_seeds
-    kind = "recovery demo" if recovery else "demo"
+    label = "demo" if kind == "nominal" else f"{kind} demo"
     ik = ArmInverseKinematics()
     demos = RecordedDemos(task_name, [])
     seed = first_seed
     while len(demos.episodes) < count:
         if seed - first_seed >= max_seeds:
             raise DemoError(
-                f"{task_name}: only {len(demos.episodes)} of {count} {kind}s succeeded"
+                f"{task_name}: only {len(demos.episodes)} of {count} {label}s succeeded"
                 f" in {max_seeds} seeds from {first_seed}"
             )
         started = time.perf_counter()
         aim_error_m = recovery_aim_error(seed) if recovery else None
-        episode = run_episode(task_name, seed, ik, aim_error_m=aim_error_m)
+        push = arm_push(seed) if kind == "pushed" else None
+        episode = run_episode(task_name, seed, ik, aim_error_m=aim_error_m, push=push)
         kept = episode.success and (not recovery or bool(episode.missed_grasps_at))
         if not episode.success:
             verdict = "FAILED, skipped"
@@ -185,10 +216,16 @@ def record_demos(
         elif recovery:
             verdict = f"kept from step {episode.missed_grasps_at[0]} (the missed grasp)"
             episode = episode.since(episode.missed_grasps_at[0])
+        elif push is not None:
+            verdict = (
+                f"kept from step {push.recovering_from} (pushed"
+                f" {100 * np.linalg.norm(push.offset_m):.1f} cm from step {push.start_step})"
+            )
+            episode = episode.since(push.recovering_from)
         else:
             verdict = "kept"
         log(
-            f"{kind} {len(demos.episodes) + kept}/{count}: {task_name} seed {seed},"
+            f"{label} {len(demos.episodes) + kept}/{count}: {task_name} seed {seed},"
             f" {episode.steps} steps, {verdict} ({time.perf_counter() - started:.1f} s)"
         )
         if kept:

@@ -92,6 +92,9 @@ HELD_RISE_M = LIFT_M / 2
 # to rest before the task's success test.
 SETTLE_STEPS = 3
 
+# Pushed demonstrations (ArmPush): control steps over which a push reaches its full offset.
+PUSH_RAMP_STEPS = 3
+
 IK_ITERATIONS = 100
 IK_DAMPING = 1e-4
 IK_TOLERANCE_M = 1e-5
@@ -164,6 +167,39 @@ class ArmInverseKinematics:
         return np.clip(q, self._lower, self._upper)
 
 
+@dataclass(frozen=True)
+class ArmPush:
+    """A push of the arm off the script's path, as a disturbance or a learnt policy's own drift
+    would put it there, so that a demonstration shows the way back (noise injection in the
+    spirit of DART, Laskey et al. 2017: states off the expert's path, labelled by the expert).
+
+    From control step `start_step` the grasp point's targets leave the script's waypoints,
+    reaching `offset_m` (base frame) in `ramp_steps` equal parts, then return to them at the
+    approach speed while the script goes on. The script itself, its waypoints and the object
+    poses it aims at, is not changed by the push.
+    """
+
+    start_step: int
+    offset_m: np.ndarray
+    ramp_steps: int = PUSH_RAMP_STEPS
+
+    @property
+    def recovering_from(self) -> int:
+        """The first control step whose observation holds the whole push and from which every
+        target brings the hand back: where a demonstration of the way back starts."""
+        return self.start_step + self.ramp_steps
+
+    def offset_at(self, step: int) -> np.ndarray:
+        """How far the targets of control step `step` (counted from 0) are off the script's."""
+        if step < self.start_step:
+            return np.zeros(3)
+        if step < self.recovering_from:
+            return self.offset_m * ((step - self.start_step + 1) / self.ramp_steps)
+        back_m = (step - self.recovering_from + 1) * APPROACH_SPEED_M_PER_S * CONTROL_PERIOD_S
+        length_m = float(np.linalg.norm(self.offset_m))
+        return self.offset_m * max(0.0, 1.0 - back_m / length_m) if length_m else np.zeros(3)
+
+
 @dataclass
 class Observation:
     """What the expert reads each step: joint positions and object poses, base frame."""
@@ -212,7 +248,8 @@ class ScriptedExpert:
     control steps (counted from 0, one per `act` call) at which it found its lifted hand
     empty. With `first_aim_error_m` its first grasp is shown every object that far (base
     frame) from where it is, the way a pose estimate that far off would show it; later grasps
-    see the true poses. FlipCup's script makes one grasp.
+    see the true poses. FlipCup's script makes one grasp. With `push` the arm's targets are
+    pushed off the script's path and brought back (ArmPush).
     """
 
     def __init__(
@@ -221,6 +258,7 @@ class ScriptedExpert:
         ik: ArmInverseKinematics | None = None,
         first_aim_error_m: np.ndarray | None = None,
         grasp_attempts: int = GRASP_ATTEMPTS,
+        push: ArmPush | None = None,
     ) -> None:
         if not isinstance(task, PickPlace | FlipCup):
             raise ValueError(f"no scripted expert for task {task.name}")
@@ -231,6 +269,7 @@ class ScriptedExpert:
         self._grasp = TOY_GRASP if isinstance(task, PickPlace) else CUP_GRASP
         self._first_aim_error_m = first_aim_error_m
         self._grasp_attempts = grasp_attempts
+        self._push = push
         self._attempt = 0
         self._steps = 0
         self.missed_grasps_at: list[int] = []
@@ -251,8 +290,12 @@ class ScriptedExpert:
         waypoint = next(self._script, None) if self._script is not None else None
         if waypoint is None:
             return None
+        aimed = waypoint
+        if self._push is not None:
+            offset_m = self._push.offset_at(self._steps)
+            aimed = replace(waypoint, grasp_point_m=waypoint.grasp_point_m + offset_m)
         progress.targets_rad = self._ik.solve(
-            progress.targets_rad, waypoint, self._grasp.point_in_palm_m
+            progress.targets_rad, aimed, self._grasp.point_in_palm_m
         )
         progress.waypoint = waypoint
         self._steps += 1
@@ -473,6 +516,7 @@ def run_episode(
     settle_steps: int = SETTLE_STEPS,
     aim_error_m: np.ndarray | None = None,
     grasp_attempts: int = GRASP_ATTEMPTS,
+    push: ArmPush | None = None,
 ) -> Episode:
     """Resets a fresh cell for `seed`, plays the expert to its end and evaluates.
 
@@ -480,12 +524,13 @@ def run_episode(
     agent streams a step's targets to the servos. With `aim_error_m` the expert's first grasp
     is shown every object that far from where it is (the recording keeps the true poses): with
     `grasp_attempts=1`, how far a grasp may miss its aim and still hold, which a learnt
-    policy's own error must stay under; with more, how the expert recovers from a miss.
+    policy's own error must stay under; with more, how the expert recovers from a miss. With
+    `push` the arm is pushed off the script's path and brought back (ArmPush).
     """
     task = TASKS[task_name]()
     cell = Cell(task.objects)
     task.reset(cell, seed)
-    expert = ScriptedExpert(task, ik, aim_error_m, grasp_attempts)
+    expert = ScriptedExpert(task, ik, aim_error_m, grasp_attempts, push)
     substeps = round(CONTROL_PERIOD_S / cell.model.opt.timestep)
     joint_state, commanded, poses = [], [], {object_id: [] for object_id in cell.objects}
     targets = cell.target()

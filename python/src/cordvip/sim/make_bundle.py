@@ -33,8 +33,8 @@ import torch
 from cordvip import __version__
 from cordvip.sim.demos import (
     DEFAULT_STATIC_OBJECT_POINTS,
+    EXTRA_DEMO_SEED_OFFSETS,
     RECORD_VIA,
-    RECOVERY_SEED_OFFSET,
     REPOSITORY_ROOT,
     CloudSettings,
     DemoError,
@@ -68,9 +68,11 @@ class BundleOptions:
     demos: int
     out: Path
     first_seed: int = 0
-    # More demonstrations, each from a missed first grasp on (`record_demos(recovery=True)`),
-    # on seeds from first_seed + RECOVERY_SEED_OFFSET; in-process recording only.
+    # More demonstrations of `record_demos`'s other kinds, on seeds from first_seed +
+    # EXTRA_DEMO_SEED_OFFSETS[kind]; in-process recording only: each from a missed first grasp
+    # on ("recovery"), each from a push of the arm off the expert's path on ("pushed").
     recovery_demos: int = 0
+    pushed_demos: int = 0
     # Each frame's action is the measured state this many frames on: the authors' 2, or the
     # frames by which the cell's servos lag their targets; in-process recording only.
     action_lookahead_frames: int = ACTION_LOOKAHEAD_FRAMES
@@ -100,6 +102,10 @@ class BundleOptions:
     # other work keeps busy, one thread can be faster than spinning OpenMP workers.
     threads: int | None = None
     progress: bool = True
+
+    def extra_demos(self) -> dict[str, int]:
+        """How many demonstrations of each kind besides the nominal ones (demos.DEMO_KINDS)."""
+        return {"recovery": self.recovery_demos, "pushed": self.pushed_demos}
 
     def to_dict(self) -> dict[str, Any]:
         values = dataclasses.asdict(self)
@@ -221,10 +227,11 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         raise DemoError(
             f"--record-via {options.record_via!r} is not one of {', '.join(RECORD_VIA)}"
         )
-    if options.recovery_demos < 0:
-        raise DemoError(f"--recovery-demos must not be negative, got {options.recovery_demos}")
-    if options.recovery_demos and options.record_via != "in-process":
-        raise DemoError("--recovery-demos needs --record-via in-process")
+    for flag, count in options.extra_demos().items():
+        if count < 0:
+            raise DemoError(f"--{flag}-demos must not be negative, got {count}")
+        if count and options.record_via != "in-process":
+            raise DemoError(f"--{flag}-demos needs --record-via in-process")
     if options.action_lookahead_frames < 1:
         raise DemoError(
             f"--action-lookahead-frames must be at least 1, got {options.action_lookahead_frames}"
@@ -253,19 +260,19 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
 
     started = time.perf_counter()
     data = out / DATA_DIR
-    recovery = f" and {options.recovery_demos} recovery ones" if options.recovery_demos else ""
+    extra = "".join(f" and {n} {kind} ones" for kind, n in options.extra_demos().items() if n)
     log(
         f"== record {options.demos} {options.task} demonstrations from seed {options.first_seed}"
-        f" ({options.record_via}){recovery}"
+        f" ({options.record_via}){extra}"
     )
     stage_started = time.perf_counter()
 
-    def recorded(seeds: list[int], skipped_seeds: list[int], **recovery: list[int]) -> None:
+    def recorded(seeds: list[int], skipped_seeds: list[int], **extra: list[int]) -> None:
         record["stages"]["record"] = {
             "via": options.record_via,
             "seeds": seeds,
             "skipped_seeds": skipped_seeds,
-            **recovery,
+            **extra,
             "wall_s": round(time.perf_counter() - stage_started, 1),
         }
         save("recorded")
@@ -285,23 +292,16 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         recorded(summary.seeds, summary.skipped_seeds)
     else:
         demos = record_demos(options.task, options.demos, options.first_seed, log=log)
-        if options.recovery_demos:
-            recovered = record_demos(
-                options.task,
-                options.recovery_demos,
-                options.first_seed + RECOVERY_SEED_OFFSET,
-                log=log,
-                recovery=True,
-            )
-            recorded(
-                demos.seeds,
-                demos.skipped_seeds,
-                recovery_seeds=recovered.seeds,
-                recovery_skipped_seeds=recovered.skipped_seeds,
-            )
-            demos.episodes.extend(recovered.episodes)
-        else:
-            recorded(demos.seeds, demos.skipped_seeds)
+        extra_seeds: dict[str, list[int]] = {}
+        for kind, count in options.extra_demos().items():
+            if not count:
+                continue
+            first_seed = options.first_seed + EXTRA_DEMO_SEED_OFFSETS[kind]
+            more = record_demos(options.task, count, first_seed, log=log, kind=kind)
+            extra_seeds[f"{kind}_seeds"] = more.seeds
+            extra_seeds[f"{kind}_skipped_seeds"] = more.skipped_seeds
+            demos.episodes.extend(more.episodes)
+        recorded(demos.seeds, demos.skipped_seeds, **extra_seeds)
         log(f"== build {data} with the point-cloud service ({shown_path(binary)})")
         summary = build_dataset(
             data,
