@@ -292,6 +292,7 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         recorded(summary.seeds, summary.skipped_seeds)
     else:
         demos = record_demos(options.task, options.demos, options.first_seed, log=log)
+        nominal_seeds = demos.seeds
         extra_seeds: dict[str, list[int]] = {}
         for kind, count in options.extra_demos().items():
             if not count:
@@ -301,7 +302,7 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
             extra_seeds[f"{kind}_seeds"] = more.seeds
             extra_seeds[f"{kind}_skipped_seeds"] = more.skipped_seeds
             demos.episodes.extend(more.episodes)
-        recorded(demos.seeds, demos.skipped_seeds, **extra_seeds)
+        recorded(nominal_seeds, demos.skipped_seeds, **extra_seeds)
         log(f"== build {data} with the point-cloud service ({shown_path(binary)})")
         summary = build_dataset(
             data,
