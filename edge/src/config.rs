@@ -24,6 +24,9 @@ pub const DEFAULT_RATE_HZ: f64 = 5.0;
 pub const DEFAULT_SERVO_HZ: f64 = 125.0;
 /// ACT's ensembling constant m.
 pub const DEFAULT_AVERAGE_DECAY: f64 = 0.01;
+/// Control periods added to each action step's due time: none, the
+/// authors' runner, which commands each target the moment it arrives.
+pub const DEFAULT_ACTION_DELAY_STEPS: u32 = 0;
 /// Hold still after this long without a usable chunk.
 pub const DEFAULT_WATCHDOG_MS: u64 = 1000;
 pub const DEFAULT_BACKOFF_MIN_MS: u64 = 100;
@@ -112,6 +115,15 @@ pub struct EdgeConfig {
     /// (ACT's m; 0 = plain mean, negative favours newer chunks).
     #[arg(long, env = "CORDVIP_EDGE_AVERAGE_DECAY", default_value_t = DEFAULT_AVERAGE_DECAY, allow_negative_numbers = true)]
     pub average_decay: f64,
+    /// Control periods by which every action step is due later than the
+    /// gateway plans it (step n_obs - 1 due when the newest observation was
+    /// captured). The authors' action is the measured state two frames on,
+    /// commanded at once: on their robot, whose servos take about that long
+    /// to reach a target, the demonstrations' pace. A robot that reaches a
+    /// target within one period (the simulated cell) runs that convention
+    /// two periods ahead of its demonstrations unless delayed by 2.
+    #[arg(long, env = "CORDVIP_EDGE_ACTION_DELAY_STEPS", default_value_t = DEFAULT_ACTION_DELAY_STEPS)]
+    pub action_delay_steps: u32,
     /// Hold the robot still when no usable chunk arrived for this long, ms.
     #[arg(long, env = "CORDVIP_EDGE_WATCHDOG_MS", default_value_t = DEFAULT_WATCHDOG_MS)]
     pub watchdog_ms: u64,
@@ -491,7 +503,20 @@ mod tests {
         );
         assert_eq!(config.watchdog(), Duration::from_secs(1));
         assert_eq!(config.drivers, DriverKind::Kinematic);
+        assert_eq!(config.action_delay_steps, DEFAULT_ACTION_DELAY_STEPS);
         config.validate().unwrap();
+    }
+
+    #[test]
+    fn action_delay_is_whole_control_periods() {
+        assert_eq!(parse(&["--action-delay-steps", "2"]).action_delay_steps, 2);
+        for bad in ["-1", "1.5", "two"] {
+            let flags = ["edge", "--action-delay-steps", bad];
+            assert!(
+                Flags::try_parse_from(flags).is_err(),
+                "{bad:?} was accepted"
+            );
+        }
     }
 
     #[test]

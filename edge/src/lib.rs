@@ -262,6 +262,7 @@ pub async fn run_session(
             Duration::from_millis(config.backoff_min_ms),
             Duration::from_millis(config.backoff_max_ms),
         ),
+        action_delay_steps: config.action_delay_steps,
     };
     let recording = dataset
         .as_ref()

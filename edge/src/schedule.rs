@@ -3,7 +3,8 @@
 //! [`crate::clock`]), nothing sleeps, so every rule below is unit-tested.
 //!
 //! - **Due times.** Step `i` of a chunk's `actions` is due at
-//!   `first_step_time + i * step_period`; only the executed slice
+//!   `first_step_time + (i + delay) * step_period`, `delay` the agent's
+//!   `--action-delay-steps` (0 by default); only the executed slice
 //!   `[execute_from, execute_from + execute_count)` is planned.
 //! - **Late steps are dropped.** A step already due when its chunk arrives
 //!   is never commanded; a chunk with no step left is not usable (the
@@ -72,8 +73,13 @@ pub struct PlannedChunk {
 }
 
 impl PlannedChunk {
-    /// Decodes a wire chunk, naming the field that makes it unusable.
-    pub fn from_wire(chunk: &v1::ActionChunk, clock: &AgentClock) -> Result<Self, FieldError> {
+    /// Decodes a wire chunk, naming the field that makes it unusable; every
+    /// step is due `delay_steps` periods after the chunk's own due time.
+    pub fn from_wire(
+        chunk: &v1::ActionChunk,
+        clock: &AgentClock,
+        delay_steps: u32,
+    ) -> Result<Self, FieldError> {
         let first = chunk
             .first_step_time
             .as_ref()
@@ -110,7 +116,7 @@ impl PlannedChunk {
                 ),
             ));
         }
-        let first_secs = clock.secs_of(first);
+        let first_secs = clock.secs_of(first) + f64::from(delay_steps) * period_secs;
         let steps = (from..from + count)
             .map(|i| PlannedStep {
                 due_secs: first_secs + i as f64 * period_secs,
@@ -547,21 +553,30 @@ mod tests {
         let actions: Vec<f32> = (0..4 * JOINT_COUNT)
             .map(|k| (k / JOINT_COUNT) as f32)
             .collect();
-        let planned = PlannedChunk::from_wire(&wire_chunk(&actions, 4, 1, 2), &clock).unwrap();
+        let planned = PlannedChunk::from_wire(&wire_chunk(&actions, 4, 1, 2), &clock, 0).unwrap();
         assert_eq!(planned.answers_seq, 7);
         assert_eq!(planned.steps.len(), 2);
         assert!(close(planned.steps[0].due_secs, 10.1));
         assert!(close(planned.steps[1].due_secs, 10.2));
         assert_eq!(planned.steps[0].target_rad, all(1.0));
         assert_eq!(planned.steps[1].target_rad, all(2.0));
+
+        // Delayed by two periods: the same targets, each due 0.2 s later.
+        let delayed = PlannedChunk::from_wire(&wire_chunk(&actions, 4, 1, 2), &clock, 2).unwrap();
+        assert!(close(delayed.steps[0].due_secs, 10.3));
+        assert!(close(delayed.steps[1].due_secs, 10.4));
+        assert_eq!(delayed.steps[0].target_rad, all(1.0));
     }
 
     #[test]
     fn unusable_wire_chunks_name_the_field() {
         let clock = AgentClock::start();
         let actions = vec![0.0f32; 4 * JOINT_COUNT];
-        let field =
-            |chunk: v1::ActionChunk| PlannedChunk::from_wire(&chunk, &clock).unwrap_err().field;
+        let field = |chunk: v1::ActionChunk| {
+            PlannedChunk::from_wire(&chunk, &clock, 0)
+                .unwrap_err()
+                .field
+        };
 
         assert_eq!(
             field(wire_chunk(&actions, 4, 3, 2)),

@@ -369,6 +369,8 @@ pub struct SessionSettings {
     pub capture_period: Duration,
     pub connect_timeout: Duration,
     pub backoff: Backoff,
+    /// Control periods added to every action step's due time.
+    pub action_delay_steps: u32,
 }
 
 /// One run's session with the gateway.
@@ -550,7 +552,7 @@ impl Session {
                         ),
                     ))
                 } else {
-                    PlannedChunk::from_wire(&chunk, &self.clock)
+                    PlannedChunk::from_wire(&chunk, &self.clock, self.settings.action_delay_steps)
                 };
                 match planned {
                     Ok(planned) => {
@@ -807,6 +809,7 @@ mod tests {
             capture_period: Duration::from_millis(200),
             connect_timeout: Duration::from_secs(1),
             backoff: Backoff::new(Duration::from_millis(100), Duration::from_secs(1)),
+            action_delay_steps: 0,
         };
         let session = Session::new(settings, AgentClock::start(), Sensors::default(), None);
         let snapshot = ServoSnapshot {

@@ -214,6 +214,8 @@ def eval_args(*flags: str):
         ([f"--bundle=x={SHIPPED_BUNDLE}", "--camera-eye=-0.08,-0.6,2"], "straight up or down"),
         ([f"--bundle=x={SHIPPED_BUNDLE}", "--noise-scale=-1"], "argument --noise-scale: expected"),
         ([f"--bundle=x={SHIPPED_BUNDLE}", "--noise-scale", "inf"], "a finite number >= 0"),
+        ([f"--bundle=x={SHIPPED_BUNDLE}", "--action-delay-steps=-1"], "an integer >= 0, got '-1'"),
+        ([f"--bundle=x={SHIPPED_BUNDLE}", "--action-delay-steps", "2.5"], "--action-delay-steps"),
     ],
 )
 def test_a_bad_flag_is_refused_naming_it(capsys, flags, named):
@@ -362,7 +364,7 @@ def test_eval_runs_every_trial_through_its_stack_and_stops_it(fake_cordvip, tmp_
             "--task", "pickplace", "--task", "flipcup", "--trials", "2", "--seed", "5",
             "--object-points", "bowl=200", "--binary", str(fake_cordvip),
             "--camera-eye=-0.4,-1.2,0.7", "--ddim-steps", "20", "--noise-scale", "0.5",
-            "--out", str(out)]  # fmt: skip
+            "--action-delay-steps", "2", "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     printed = capsys.readouterr().out
     assert "[1/8] a pickplace seed 5: failure after 105/400 steps" in printed
@@ -371,6 +373,7 @@ def test_eval_runs_every_trial_through_its_stack_and_stops_it(fake_cordvip, tmp_
     assert document["seeds"] == [5, 6]
     assert (document["camera_eye_m"], document["camera_moved"]) == ([-0.4, -1.2, 0.7], True)
     assert (document["ddim_steps"], document["noise_scale"]) == (20, 0.5)
+    assert document["action_delay_steps"] == 2
     assert "the camera moved to (-0.4, -1.2, 0.7) m" in (out / "results.md").read_text()
     assert [(r["method"], r["task"]) for r in document["results"]] == [
         ("a", "pickplace"), ("a", "flipcup"), ("b", "pickplace"), ("b", "flipcup")]  # fmt: skip
@@ -401,6 +404,7 @@ def test_eval_runs_every_trial_through_its_stack_and_stops_it(fake_cordvip, tmp_
     edges = [s["argv"] for s in starts if s["argv"][0] == "edge"]
     assert len(edges) == 8
     assert edges[0][edges[0].index("--sim-seed") + 1 :][:3] == ["5", "--episodes", "1"]
+    assert all(edge[edge.index("--action-delay-steps") + 1] == "2" for edge in edges)
     assert not [s for s in starts if running(s["pid"])]
 
 

@@ -1,7 +1,8 @@
 //! The edge agent against a scripted gateway over a real socket:
 //! observations stream at the configured rate with increasing sequence
 //! numbers and real RGB-D frames, the robot follows the chunks that come
-//! back, and steps already due when their chunk arrives are never executed.
+//! back, steps already due when their chunk arrives are never executed, and
+//! `--action-delay-steps` makes every step due later by whole periods.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -129,17 +130,15 @@ async fn observations_stream_in_order_and_the_robot_follows_the_chunks() {
     assert_eq!(report.session.observations_sent, report.last_sent_seq);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn steps_already_due_when_their_chunk_arrives_are_never_executed() {
-    // Each chunk's first four steps were due before the observation was
-    // even captured and point the wrong way (-0.3 rad); the rest point
-    // +0.05 rad. Executing any late step would move shoulder_pan below its
-    // start.
+/// A gateway whose every chunk has four steps already due before the
+/// observation was captured, pointing the wrong way (shoulder_pan -0.3 rad
+/// from its start), then four pointing +0.05 rad: step i is due at
+/// capture - 0.2 s + i * 0.05 s.
+async fn gateway_with_late_first_steps() -> ScriptedGateway {
     let start_pan = Arc::new(std::sync::Mutex::new(None::<f32>));
-    let start = Arc::clone(&start_pan);
-    let gateway = ScriptedGateway::start(Arc::new(move |observation| {
+    ScriptedGateway::start(Arc::new(move |observation| {
         let q = observed(observation);
-        let pan0 = *start.lock().unwrap().get_or_insert(q[SHOULDER_PAN]);
+        let pan0 = *start_pan.lock().unwrap().get_or_insert(q[SHOULDER_PAN]);
         let steps: Vec<[f32; JOINT_COUNT]> = (0..8)
             .map(|i| {
                 let mut step = q;
@@ -147,36 +146,81 @@ async fn steps_already_due_when_their_chunk_arrives_are_never_executed() {
                 step
             })
             .collect();
-        // Step i is due at capture - 0.2 s + i * 0.05 s: steps 0-3 are late.
         Reply::Chunk(chunk_for(observation, &steps, -0.2, 0.05))
     }))
-    .await;
-    let agent = RunningAgent::start(&test_agent_flags(&gateway.url(), &[]), |cell| cell);
+    .await
+}
+
+/// What an agent with `agent_flags` commanded over ten observations of
+/// that gateway.
+struct PanTargets {
+    start_rad: f64,
+    lowest_rad: f64,
+    highest_rad: f64,
+    steps_late: u64,
+    chunks_received: u64,
+}
+
+async fn pan_targets(agent_flags: &[&str]) -> PanTargets {
+    let gateway = gateway_with_late_first_steps().await;
+    let agent = RunningAgent::start(&test_agent_flags(&gateway.url(), agent_flags), |cell| cell);
     let start_rad = agent.cell.position_rad().unwrap();
     gateway
         .wait_for("10 observations", WAIT, |log| log.observations.len() >= 10)
         .await;
     let cell = agent.cell.clone();
     let report = agent.stop().await;
+    let pan: Vec<f64> = cell
+        .commands()
+        .unwrap()
+        .iter()
+        .map(|(_, target)| target[SHOULDER_PAN])
+        .collect();
+    assert!(!pan.is_empty());
+    PanTargets {
+        start_rad: start_rad[SHOULDER_PAN],
+        lowest_rad: pan.iter().copied().fold(f64::INFINITY, f64::min),
+        highest_rad: pan.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        steps_late: report.servo.steps_late,
+        chunks_received: report.session.chunks_received,
+    }
+}
 
-    let commands = cell.commands().unwrap();
-    assert!(!commands.is_empty());
-    let lowest = commands
-        .iter()
-        .map(|(_, target)| target[SHOULDER_PAN])
-        .fold(f64::INFINITY, f64::min);
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn steps_already_due_when_their_chunk_arrives_are_never_executed() {
+    // Executing any late step would move shoulder_pan below its start.
+    let plain = pan_targets(&[]).await;
     assert!(
-        lowest >= start_rad[SHOULDER_PAN] - 1e-9,
-        "a late step was executed: shoulder_pan was commanded to {lowest}, below its start {}",
-        start_rad[SHOULDER_PAN]
+        plain.lowest_rad >= plain.start_rad - 1e-9,
+        "a late step was executed: shoulder_pan was commanded to {}, below its start {}",
+        plain.lowest_rad,
+        plain.start_rad
     );
-    let highest = commands
-        .iter()
-        .map(|(_, target)| target[SHOULDER_PAN])
-        .fold(f64::NEG_INFINITY, f64::max);
     assert!(
-        (highest - (start_rad[SHOULDER_PAN] + 0.05)).abs() < 1e-3,
-        "the on-time steps were executed (highest {highest})"
+        (plain.highest_rad - (plain.start_rad + 0.05)).abs() < 1e-3,
+        "the on-time steps were executed (highest {})",
+        plain.highest_rad
     );
-    assert!(report.servo.steps_late >= 4 * 9, "{:?}", report.servo);
+    assert!(plain.steps_late >= 4 * 9, "{} late steps", plain.steps_late);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_action_delay_moves_every_step_later_by_whole_periods() {
+    // --action-delay-steps 4 at 20 Hz: every step due 0.2 s later, so the
+    // steps that were late are due from the capture on and, but for the
+    // first (due at the capture itself), executed.
+    let delayed = pan_targets(&["--action-delay-steps", "4"]).await;
+    assert!(
+        delayed.lowest_rad < delayed.start_rad - 0.1,
+        "the delayed steps were not executed: shoulder_pan went no lower than {} from {}",
+        delayed.lowest_rad,
+        delayed.start_rad
+    );
+    // At most the first step of each chunk is late now.
+    assert!(
+        delayed.steps_late <= delayed.chunks_received,
+        "{} late steps in {} chunks",
+        delayed.steps_late,
+        delayed.chunks_received
+    );
 }

@@ -248,6 +248,13 @@ def positive_int(text: str) -> int:
     return value
 
 
+def non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
 def positive_int_list(text: str) -> tuple[int, ...]:
     try:
         values = tuple(int(v) for v in text.split(",") if v)
@@ -432,6 +439,17 @@ def add_eval_parser(commands: argparse._SubParsersAction) -> None:
         help="the edge agent's --blend: average (default: temporal ensembling of the chunks"
         " that overlap), latest (the newest chunk wins on arrival) or commit (each chunk runs to"
         " its end, as the authors' runner executes all of one inference's actions)",
+    )
+    evaluation.add_argument(
+        "--action-delay-steps",
+        type=non_negative_int,
+        default=0,
+        metavar="N",
+        help="the edge agent's --action-delay-steps: control periods by which every action step"
+        " is due later than the gateway plans it (default 0, the authors' runner, which"
+        " commands each target at once; 2 plays the authors' two-frame action at the"
+        " demonstrations' pace on the simulated cell, whose arm reaches a target within a"
+        " period)",
     )
     evaluation.add_argument(
         "--ddim-steps",

@@ -164,6 +164,9 @@ class EvalOptions:
     sim_poses: str = SIM_POSES[0]
     # The edge's --blend: how the chunks that answer successive observations combine.
     blend: str = BLENDS[0]
+    # The edge's --action-delay-steps: control periods by which every action step is due later
+    # than the gateway plans it (0, the authors' runner).
+    action_delay_steps: int = 0
     # The policy service's --ddim-steps; None keeps the bundle's scheduler.num_inference_steps.
     ddim_steps: int | None = None
     # The policy service's --noise-scale; None keeps its default (the trained N(0, 1)).
@@ -271,6 +274,7 @@ def options_from_args(args: argparse.Namespace) -> EvalOptions:
         camera_eye_m=args.camera_eye,
         sim_poses=args.sim_poses,
         blend=args.blend,
+        action_delay_steps=args.action_delay_steps,
         ddim_steps=args.ddim_steps,
         noise_scale=args.noise_scale,
         record_trials=args.record_trials,
@@ -485,6 +489,7 @@ def write_results(
         "camera_moved": options.camera_eye_m != DEFAULT_CAMERA_EYE_M,
         "sim_poses": options.sim_poses,
         "blend": options.blend,
+        "action_delay_steps": options.action_delay_steps,
         "ddim_steps": options.ddim_steps,
         "noise_scale": options.noise_scale,
         "record_trials": options.record_trials,
@@ -739,6 +744,7 @@ def run_trial(
     if options.tracks_poses:
         command += ["--sim-poses", "tracked"]
     command += ["--blend", options.blend]
+    command += ["--action-delay-steps", str(options.action_delay_steps)]
     if recording is not None:
         command += ["--record", recording, "--episode-id", f"{task}-seed-{seed}"]
     with Child(f"edge {task} seed {seed}", command, log) as edge:
