@@ -4,6 +4,7 @@ cordvip-sim serve  [--listen 127.0.0.1:50060] [--real-time-factor 1.0]
                    [--expert-gateway 127.0.0.1:50050 [--expert-pointcloud 127.0.0.1:50051]]
 cordvip-sim expert [--task pickplace|flipcup|all] [--seeds 40] [--first-seed 0]
                    [--aim-error=DX,DY,DZ] [--grasp-attempts 3]
+cordvip-sim grasp-search [--rounds 2] [--candidates-per-round 12] [--out grasp-search.json]
 cordvip-sim render --task flipcup --seed 0 --out look   # look-rgb.png, look-depth.png
 cordvip-sim make-bundle --task pickplace --demos 40 --out DIR [--preset small] [--steps 1000]
 cordvip-sim eval --bundle NAME=DIR [--bundle ...] [--task pickplace] [--trials 10] [--seed 0]
@@ -63,6 +64,7 @@ from cordvip.sim.expert import (
     run_episode,
 )
 from cordvip.sim.expert_gateway import start_expert_gateway
+from cordvip.sim.grasp_search import SearchOptions, search, write_results
 from cordvip.sim.server import DEFAULT_LISTEN, DEFAULT_REAL_TIME_FACTOR, start_server
 from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
 from cordvip.sim.track_check import RESULTS_FILE as TRACK_RESULTS_FILE
@@ -210,6 +212,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench = commands.add_parser("bench", help="time physics steps and renders, print figures")
     bench.add_argument("--image-size", type=image_size, default=DEFAULT_IMAGE_SIZE, help=size_help)
     bench.add_argument("--frames", type=int, default=50, help="renders timed per kind (default 50)")
+    add_grasp_search_parser(commands)
     add_make_bundle_parser(commands)
     add_eval_parser(commands)
 
@@ -263,6 +266,69 @@ def positive_int_list(text: str) -> tuple[int, ...]:
     if not values or min(values) <= 0:
         raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
     return values
+
+
+def add_grasp_search_parser(commands: argparse._SubParsersAction) -> None:
+    defaults = SearchOptions()
+    search = commands.add_parser(
+        "grasp-search",
+        help="random search for a PickPlace grasp that holds when the hand closes off its aim;"
+        " prints each round's best, writes every candidate's score as JSON",
+    )
+    counts = {
+        "rounds": "rounds of candidates, each around the best so far",
+        "candidates-per-round": "candidate grasps per round",
+        "trials": "expert episodes per candidate, one aim error and seed each",
+        "finalists": "best candidates scored again on new seeds",
+        "final-trials": "expert episodes per finalist",
+        "workers": "episodes run at once, one process each",
+    }
+    for flag, text in counts.items():
+        default = getattr(defaults, flag.replace("-", "_"))
+        search.add_argument(
+            f"--{flag}", type=positive_int, default=default, help=f"{text} (default {default})"
+        )
+    search.add_argument(
+        "--first-seed",
+        type=non_negative_int,
+        default=defaults.first_seed,
+        help=f"first seed of the rounds' trials; the finalists' follow (default"
+        f" {defaults.first_seed})",
+    )
+    search.add_argument(
+        "--rng-seed", type=int, default=defaults.rng_seed, help="seeds the candidates (default 0)"
+    )
+    search.add_argument(
+        "--out",
+        type=Path,
+        default=Path("grasp-search.json"),
+        help="results file (default grasp-search.json)",
+    )
+
+
+def grasp_search(args: argparse.Namespace) -> int:
+    options = SearchOptions(
+        rounds=args.rounds,
+        candidates_per_round=args.candidates_per_round,
+        trials=args.trials,
+        finalists=args.finalists,
+        final_trials=args.final_trials,
+        first_seed=args.first_seed,
+        rng_seed=args.rng_seed,
+        workers=args.workers,
+    )
+    started = time.perf_counter()
+    ranked, finalists = search(options, report=lambda line: print(line, flush=True))
+    write_results(args.out, options, ranked, finalists)
+    best = finalists[0]
+    print(
+        f"best: point_in_palm_m={best.grasp.point_in_palm_m.round(4).tolist()}"
+        f" closed_hand_rad={best.grasp.closed_hand_rad.round(3).tolist()}"
+        f" ({best.successes}/{best.trials} on new seeds; {time.perf_counter() - started:.0f} s,"
+        f" all scores in {args.out})",
+        flush=True,
+    )
+    return 0
 
 
 def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
@@ -740,6 +806,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "bench": bench,
         "eval": evaluate,
         "track-check": track_check,
+        "grasp-search": grasp_search,
     }
     return commands[args.command](args)
 

@@ -41,13 +41,16 @@ class Grasp:
     closed_hand_rad: np.ndarray
 
 
-# Found by trying grasps in the simulator: a random search over grasp point and synergy on six
-# PickPlace seeds, the best checked on 24 more. The toy wants the thumb far under the palm
-# and straighter finger tips; the lying cup, a wider cylinder, holds best with the grasp point
-# nearer the finger roots and the fingers curled further (an earlier candidate of the search).
+# Found by trying grasps in the simulator. The toy's: `cordvip-sim grasp-search --rounds 3
+# --candidates-per-round 16 --trials 48 --finalists 4 --final-trials 96` (grasp_search.py),
+# which scores grasps shown the toy up to a centimetre off, where a learnt policy closes the
+# hand; it holds 94 of 96 such trials on new seeds, the grasp it started from 73. It wants
+# the thumb as far under the palm as it goes. The lying cup, a wider cylinder, holds best
+# with the grasp point nearer the finger roots and the fingers curled further (an earlier
+# random search over grasp point and synergy on a few nominal seeds).
 TOY_GRASP = Grasp(
-    np.array([0.045, -0.038, -0.055]),
-    np.array([0.0, 1.4, 0.8, 0.4, 0.0, 1.4, 0.8, 0.4, 0.0, 1.4, 0.8, 0.4, 1.8, 0.0, 1.0, 0.0]),
+    np.array([0.0494, -0.0396, -0.0553]),
+    np.array([0.0, 1.271, 0.907, 0.386] * 3 + [2.094, -0.09, 1.059, 0.287]),
 )
 CUP_GRASP = Grasp(
     np.array([0.015, -0.038, -0.062]),
@@ -249,7 +252,8 @@ class ScriptedExpert:
     empty. With `first_aim_error_m` its first grasp is shown every object that far (base
     frame) from where it is, the way a pose estimate that far off would show it; later grasps
     see the true poses. FlipCup's script makes one grasp. With `push` the arm's targets are
-    pushed off the script's path and brought back (ArmPush).
+    pushed off the script's path and brought back (ArmPush). `grasp` replaces the task's own
+    (TOY_GRASP, CUP_GRASP), for a search over grasps.
     """
 
     def __init__(
@@ -259,6 +263,7 @@ class ScriptedExpert:
         first_aim_error_m: np.ndarray | None = None,
         grasp_attempts: int = GRASP_ATTEMPTS,
         push: ArmPush | None = None,
+        grasp: Grasp | None = None,
     ) -> None:
         if not isinstance(task, PickPlace | FlipCup):
             raise ValueError(f"no scripted expert for task {task.name}")
@@ -266,7 +271,7 @@ class ScriptedExpert:
             raise ValueError(f"grasp_attempts must be at least 1, got {grasp_attempts}")
         self.task = task
         self._ik = ik or ArmInverseKinematics()
-        self._grasp = TOY_GRASP if isinstance(task, PickPlace) else CUP_GRASP
+        self._grasp = grasp or (TOY_GRASP if isinstance(task, PickPlace) else CUP_GRASP)
         self._first_aim_error_m = first_aim_error_m
         self._grasp_attempts = grasp_attempts
         self._push = push
@@ -517,6 +522,7 @@ def run_episode(
     aim_error_m: np.ndarray | None = None,
     grasp_attempts: int = GRASP_ATTEMPTS,
     push: ArmPush | None = None,
+    grasp: Grasp | None = None,
 ) -> Episode:
     """Resets a fresh cell for `seed`, plays the expert to its end and evaluates.
 
@@ -525,12 +531,13 @@ def run_episode(
     is shown every object that far from where it is (the recording keeps the true poses): with
     `grasp_attempts=1`, how far a grasp may miss its aim and still hold, which a learnt
     policy's own error must stay under; with more, how the expert recovers from a miss. With
-    `push` the arm is pushed off the script's path and brought back (ArmPush).
+    `push` the arm is pushed off the script's path and brought back (ArmPush); `grasp` replaces
+    the task's own.
     """
     task = TASKS[task_name]()
     cell = Cell(task.objects)
     task.reset(cell, seed)
-    expert = ScriptedExpert(task, ik, aim_error_m, grasp_attempts, push)
+    expert = ScriptedExpert(task, ik, aim_error_m, grasp_attempts, push, grasp)
     substeps = round(CONTROL_PERIOD_S / cell.model.opt.timestep)
     joint_state, commanded, poses = [], [], {object_id: [] for object_id in cell.objects}
     targets = cell.target()

@@ -1,0 +1,75 @@
+"""The grasp search: trials, candidates within the hand's limits, and a tiny search run."""
+
+import json
+
+import numpy as np
+
+import cordvip.sim  # noqa: F401 - sets the OpenGL back end before mujoco loads
+from cordvip.sim.cell import ROBOT_URDF, read_joint_limits
+from cordvip.sim.cli import main
+from cordvip.sim.expert import OPEN_HAND, TOY_GRASP, Grasp, run_episode
+from cordvip.sim.grasp_search import (
+    AIM_ERRORS_M,
+    FINGER_JOINTS,
+    START_GRASP,
+    SearchOptions,
+    perturb,
+    search,
+    trial_plan,
+)
+
+
+def test_trials_pair_consecutive_seeds_with_every_aim_error_in_turn():
+    plan = trial_plan(300, len(AIM_ERRORS_M) + 2)
+    assert [seed for seed, _ in plan] == list(range(300, 300 + len(AIM_ERRORS_M) + 2))
+    assert [aim for _, aim in plan[: len(AIM_ERRORS_M)]] == list(AIM_ERRORS_M)
+    assert plan[len(AIM_ERRORS_M)][1] == AIM_ERRORS_M[0]
+
+
+def test_a_candidate_stays_near_its_grasp_within_the_hand_limits():
+    limits = read_joint_limits(ROBOT_URDF.read_text())
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        candidate = perturb(START_GRASP, rng)
+        hand = candidate.closed_hand_rad
+        assert np.all(hand >= limits.lower_rad[:16])
+        assert np.all(hand <= limits.upper_rad[:16])
+        assert np.abs(candidate.point_in_palm_m - START_GRASP.point_in_palm_m).max() <= 0.01
+        # The three fingers keep one curl: the synergy is what the search moves.
+        for joints in FINGER_JOINTS:
+            assert np.ptp(hand[list(joints)]) == 0
+    assert not np.allclose(perturb(START_GRASP, rng).point_in_palm_m, START_GRASP.point_in_palm_m)
+
+
+def test_the_expert_closes_the_hand_it_is_given():
+    # A "grasp" that leaves the hand open cannot lift the toy, where the expert's own does.
+    open_grasp = Grasp(TOY_GRASP.point_in_palm_m, OPEN_HAND)
+    assert run_episode("pickplace", 1, grasp_attempts=1).success
+    assert not run_episode("pickplace", 1, grasp_attempts=1, grasp=open_grasp).success
+
+
+def test_a_tiny_search_scores_the_start_and_its_candidates_on_the_same_trials():
+    options = SearchOptions(
+        rounds=1, candidates_per_round=1, trials=2, finalists=1, final_trials=1, workers=2
+    )
+    lines: list[str] = []
+    ranked, finalists = search(options, report=lines.append)
+    assert [s.round for s in sorted(ranked, key=lambda s: s.round)] == [0, 1]
+    assert all(s.trials == 2 and 0 <= s.successes <= 2 for s in ranked)
+    assert ranked[0].successes == max(s.successes for s in ranked)
+    # The starting grasp is always among the finalists, to compare against on new seeds.
+    assert any(s.round == 0 for s in finalists)
+    assert all(s.trials == 1 for s in finalists)
+    assert lines[0].startswith("round 0: the starting grasp holds")
+
+
+def test_the_command_writes_every_score(tmp_path, capsys):
+    out = tmp_path / "search.json"
+    flags = ["--rounds", "1", "--candidates-per-round", "1", "--trials", "1"]
+    flags += ["--finalists", "1", "--final-trials", "1", "--workers", "1", "--out", str(out)]
+    assert main(["grasp-search", *flags]) == 0
+    document = json.loads(out.read_text())
+    assert len(document["candidates"]) == 2
+    assert document["options"]["trials"] == 1
+    assert {"point_in_palm_m", "closed_hand_rad", "successes"} <= set(document["finalists"][0])
+    assert "best: point_in_palm_m=" in capsys.readouterr().out
