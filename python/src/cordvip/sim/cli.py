@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 from collections.abc import Sequence
+from dataclasses import fields
 from pathlib import Path
 
 import grpc
@@ -307,16 +308,8 @@ def add_grasp_search_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def grasp_search(args: argparse.Namespace) -> int:
-    options = SearchOptions(
-        rounds=args.rounds,
-        candidates_per_round=args.candidates_per_round,
-        trials=args.trials,
-        finalists=args.finalists,
-        final_trials=args.final_trials,
-        first_seed=args.first_seed,
-        rng_seed=args.rng_seed,
-        workers=args.workers,
-    )
+    # Every field of SearchOptions is a flag of the same name.
+    options = SearchOptions(**{f.name: getattr(args, f.name) for f in fields(SearchOptions)})
     started = time.perf_counter()
     ranked, finalists = search(options, report=lambda line: print(line, flush=True))
     write_results(args.out, options, ranked, finalists)
