@@ -179,9 +179,7 @@ def test_a_refused_request_names_the_problem_and_the_service_stops(demos, cordvi
 
 
 def test_a_recovery_demo_starts_at_the_missed_grasp():
-    # From the seed whose first grasp holds before one whose retry fails: both are skipped.
-    first_seed = RECOVERY_SEED_OFFSET + 8
-    recovery = record_demos("pickplace", 1, first_seed=first_seed, kind="recovery")
+    recovery = record_demos("pickplace", 1, first_seed=RECOVERY_SEED_OFFSET, kind="recovery")
     [episode] = recovery.episodes
     aim_error_m = recovery_aim_error(episode.seed)
     assert aim_error_m[2] == 0.0
@@ -194,8 +192,7 @@ def test_a_recovery_demo_starts_at_the_missed_grasp():
     toy_height_m = episode.object_poses["toy"][:, 2]
     assert toy_height_m.max() > toy_height_m[0] + 0.1
     # Seeds whose first grasp held anyway (or that failed) are skipped, not kept.
-    assert recovery.skipped_seeds == [first_seed, first_seed + 1]
-    assert recovery.seeds == [first_seed + 2]
+    assert recovery.seeds == [RECOVERY_SEED_OFFSET + len(recovery.skipped_seeds)]
 
 
 def test_a_pushed_demo_starts_with_the_arm_pushed_off_the_path():
@@ -207,10 +204,9 @@ def test_a_pushed_demo_starts_with_the_arm_pushed_off_the_path():
     assert PUSH_START_STEPS[0] <= push.start_step <= PUSH_START_STEPS[1]
     assert episode.success, episode.measures
     # Kept from the push's peak on: the expert's own episode of that seed, less its first
-    # frames, and with the arm elsewhere at the start. Give or take a step: the move to the
-    # bowl aims the toy where it sits in the hand, which the push may shift.
+    # frames, and with the arm elsewhere at the start.
     nominal = record_demos("pickplace", 1, first_seed=episode.seed).episodes[0]
-    assert abs(episode.steps - (nominal.steps - push.recovering_from)) <= 1
+    assert episode.steps == nominal.steps - push.recovering_from
     start_off_rad = episode.joint_state[0] - nominal.joint_state[push.recovering_from]
     assert np.abs(start_off_rad[16:]).max() > 0.01
     arm_end_rad = episode.joint_state[-1, 16:]

@@ -46,14 +46,9 @@ def test_expert_succeeds(task, seed, ik):
     assert episode.steps < TASKS[task].max_steps
 
 
-# A seed on which one retry after AIM_ERROR_M's miss succeeds: a miss that far disturbs the
-# toy, and after it the expert fails on about half the seeds (9 of 20 on seeds 0-19).
-DEMO_SEED = 2
-
-
 @pytest.fixture(scope="module")
 def demo(ik):
-    return run_episode("pickplace", DEMO_SEED, ik)
+    return run_episode("pickplace", 1, ik)
 
 
 def test_demo_arrays_follow_the_contract(demo):
@@ -98,7 +93,7 @@ AIM_ERROR_M = np.array([0.04, 0.0, 0.0])
 
 def test_an_aim_error_is_shown_to_the_expert_and_not_recorded(demo, ik):
     # With one attempt allowed, the expert gives up after the miss.
-    missed = run_episode("pickplace", DEMO_SEED, ik, aim_error_m=AIM_ERROR_M, grasp_attempts=1)
+    missed = run_episode("pickplace", 1, ik, aim_error_m=AIM_ERROR_M, grasp_attempts=1)
     assert not missed.success, missed.measures
     assert len(missed.missed_grasps_at) == 1
     np.testing.assert_allclose(
@@ -110,7 +105,7 @@ def test_an_aim_error_is_shown_to_the_expert_and_not_recorded(demo, ik):
 
 @pytest.fixture(scope="module")
 def recovered(ik):
-    return run_episode("pickplace", DEMO_SEED, ik, aim_error_m=AIM_ERROR_M)
+    return run_episode("pickplace", 1, ik, aim_error_m=AIM_ERROR_M)
 
 
 def test_after_a_missed_grasp_the_expert_grasps_again_at_the_true_pose(demo, recovered):
@@ -161,7 +156,7 @@ PUSH_COMPARED_FRAMES = 12
 
 
 def test_a_pushed_arm_is_brought_back_to_the_path_and_grasps(demo, ik):
-    pushed = run_episode("pickplace", DEMO_SEED, ik, push=PUSH)
+    pushed = run_episode("pickplace", 1, ik, push=PUSH)
     assert pushed.success, pushed.measures
 
     def grasp_points_m(joints: np.ndarray) -> np.ndarray:

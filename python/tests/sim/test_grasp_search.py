@@ -11,7 +11,6 @@ from cordvip.sim.expert import OPEN_HAND, TOY_GRASP, Grasp, run_episode
 from cordvip.sim.grasp_search import (
     AIM_ERRORS_M,
     FINGER_JOINTS,
-    START_GRASP,
     SearchOptions,
     perturb,
     search,
@@ -30,15 +29,15 @@ def test_a_candidate_stays_near_its_grasp_within_the_hand_limits():
     limits = read_joint_limits(ROBOT_URDF.read_text())
     rng = np.random.default_rng(3)
     for _ in range(20):
-        candidate = perturb(START_GRASP, rng)
+        candidate = perturb(TOY_GRASP, rng)
         hand = candidate.closed_hand_rad
         assert np.all(hand >= limits.lower_rad[:16])
         assert np.all(hand <= limits.upper_rad[:16])
-        assert np.abs(candidate.point_in_palm_m - START_GRASP.point_in_palm_m).max() <= 0.01
+        assert np.abs(candidate.point_in_palm_m - TOY_GRASP.point_in_palm_m).max() <= 0.01
         # The three fingers keep one curl: the synergy is what the search moves.
         for joints in FINGER_JOINTS:
             assert np.ptp(hand[list(joints)]) == 0
-    assert not np.allclose(perturb(START_GRASP, rng).point_in_palm_m, START_GRASP.point_in_palm_m)
+    assert not np.allclose(perturb(TOY_GRASP, rng).point_in_palm_m, TOY_GRASP.point_in_palm_m)
 
 
 def test_the_expert_closes_the_hand_it_is_given():

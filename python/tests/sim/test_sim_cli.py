@@ -21,17 +21,16 @@ def test_expert_prints_the_success_rate(capsys):
 
 
 def test_expert_aims_off_by_the_aim_error(capsys):
-    # Seed 2: one whose retry after the miss holds (test_expert.py's DEMO_SEED).
-    argv = ["expert", "--task", "pickplace", "--seeds", "1", "--first-seed", "2"]
+    argv = ["expert", "--task", "pickplace", "--seeds", "1", "--first-seed", "1"]
     assert main([*argv, "--aim-error=0.04,0,0", "--grasp-attempts", "1"]) == 0
     out = capsys.readouterr().out
-    assert "pickplace seed 2: FAILURE" in out
+    assert "pickplace seed 1: FAILURE" in out
     assert "1 missed grasp " in out
     assert "pickplace: 0/1 = 0.0% success" in out
     # With the default attempts the second grasp, at the true pose, holds.
     assert main([*argv, "--aim-error=0.04,0,0"]) == 0
     out = capsys.readouterr().out
-    assert "pickplace seed 2: success" in out
+    assert "pickplace seed 1: success" in out
     assert "1 missed grasp " in out
 
 

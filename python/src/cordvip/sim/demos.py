@@ -170,9 +170,8 @@ def record_demos(
 ) -> RecordedDemos:
     """`count` successful expert episodes of `kind` from seeds `first_seed`, `first_seed + 1`, ...
 
-    Failed episodes are skipped; more than `max_seeds` (default 2 x count, 12 x for recovery
-    demonstrations, of which about one seed in five gives one) seeds tried is an error, so a
-    broken expert cannot loop for ever.
+    Failed episodes are skipped; more than `max_seeds` (default 2 x count, 6 x for recovery
+    demonstrations) seeds tried is an error, so a broken expert cannot loop for ever.
 
     - "recovery": each episode's first grasp aims off by `recovery_aim_error(seed)` and the
       episode is kept from the step at which the expert finds its hand empty, so that the
@@ -194,7 +193,7 @@ def record_demos(
             f"{task_name}: recovery demonstrations need an expert that grasps again after a"
             f" miss ({', '.join(RECOVERY_TASKS)})"
         )
-    max_seeds = (12 if recovery else 2) * count if max_seeds is None else max_seeds
+    max_seeds = (6 if recovery else 2) * count if max_seeds is None else max_seeds
     label = "demo" if kind == "nominal" else f"{kind} demo"
     ik = ArmInverseKinematics()
     demos = RecordedDemos(task_name, [])

@@ -41,16 +41,15 @@ class Grasp:
     closed_hand_rad: np.ndarray
 
 
-# Found by trying grasps in the simulator. The toy's: `cordvip-sim grasp-search --rounds 3
-# --candidates-per-round 16 --trials 48 --finalists 4 --final-trials 96` (grasp_search.py),
-# which scores grasps shown the toy up to a centimetre off, where a learnt policy closes the
-# hand; it holds 94 of 96 such trials on new seeds, the grasp it started from 73. It wants
-# the thumb as far under the palm as it goes. The lying cup, a wider cylinder, holds best
-# with the grasp point nearer the finger roots and the fingers curled further (an earlier
-# random search over grasp point and synergy on a few nominal seeds).
+# Found by trying grasps in the simulator: a random search over grasp point and synergy on six
+# PickPlace seeds, the best checked on 24 more. The toy wants the thumb far under the palm
+# and straighter finger tips; the lying cup, a wider cylinder, holds best with the grasp point
+# nearer the finger roots and the fingers curled further (an earlier candidate of the search).
+# `cordvip-sim grasp-search` found a toy grasp that holds more often shown the toy off its
+# aim, but a policy trained on its demonstrations did worse closed loop (BENCHMARKS.md).
 TOY_GRASP = Grasp(
-    np.array([0.0494, -0.0396, -0.0553]),
-    np.array([0.0, 1.271, 0.907, 0.386] * 3 + [2.094, -0.09, 1.059, 0.287]),
+    np.array([0.045, -0.038, -0.055]),
+    np.array([0.0, 1.4, 0.8, 0.4, 0.0, 1.4, 0.8, 0.4, 0.0, 1.4, 0.8, 0.4, 1.8, 0.0, 1.0, 0.0]),
 )
 CUP_GRASP = Grasp(
     np.array([0.015, -0.038, -0.062]),

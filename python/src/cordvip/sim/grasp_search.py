@@ -1,10 +1,9 @@
 """A random search for a PickPlace grasp that still holds when the hand closes off its aim.
 
 A policy trained on the expert's demonstrations closes the hand within about a centimetre of
-where the expert would, and the grasp it copies has to hold there. The toy grasp this search
-started from held on every nominal seed, but only 0-7 times in 20 when the hand closed
-0.3-0.6 cm away from the robot and 0.3-0.8 cm high at once (BENCHMARKS.md). So a
-candidate grasp is scored by how many
+where the expert would, and the grasp it copies has to hold there. TOY_GRASP holds on every
+nominal seed, but only 0-7 times in 20 when the hand closes 0.3-0.6 cm away from the robot
+and 0.3-0.8 cm high at once (BENCHMARKS.md). So a candidate grasp is scored by how many
 expert episodes succeed with it, one grasp each, over trials that pair a seed with an aim
 error from `AIM_ERRORS_M`, the region a learnt policy's grasp point scatters over.
 
@@ -15,6 +14,11 @@ the last, then the finalists are scored again on seeds none of them was chosen o
 are counts over the same trials for every candidate of a stage, so they compare directly.
 No library fits here: the score is an episode of this cell's own scripted expert, and the
 ten parameters are few enough that random search needs no model of them.
+
+What the score leaves out: how a learnt policy moves while the hand closes. The best grasp of
+the run in BENCHMARKS.md held 94 of 96 aimed-off trials where TOY_GRASP held 73, yet a
+policy trained on its demonstrations succeeded less often closed loop than one trained on
+TOY_GRASP's, so TOY_GRASP stays the expert's.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from cordvip.sim.cell import ROBOT_URDF, read_joint_limits
-from cordvip.sim.expert import ArmInverseKinematics, Grasp, run_episode
+from cordvip.sim.expert import TOY_GRASP, ArmInverseKinematics, Grasp, run_episode
 from cordvip.train.config import HAND_JOINTS
 
 # Aim errors (m, base frame) a trial shows the expert's one grasp: the grasp points of the
@@ -39,13 +43,6 @@ AIM_ERRORS_M = tuple(
     for x in (-0.01, 0.0)
     for y in (-0.006, -0.003, 0.0, 0.005)
     for z in (0.0, 0.005, 0.008)
-)
-# Where the search starts: the toy grasp of an earlier random search over grasp point and
-# synergy on a few nominal seeds, the expert's until this search replaced it with TOY_GRASP.
-# Kept so that the search's command reproduces TOY_GRASP.
-START_GRASP = Grasp(
-    np.array([0.045, -0.038, -0.055]),
-    np.array([0.0, 1.4, 0.8, 0.4] * 3 + [1.8, 0.0, 1.0, 0.0]),
 )
 # How far a candidate's parameters may be from the grasp it perturbs (uniform, either way).
 POINT_SPREAD_M = 0.01
@@ -126,7 +123,7 @@ def score(
 
 def search(
     options: SearchOptions,
-    start: Grasp = START_GRASP,
+    start: Grasp = TOY_GRASP,
     report: Callable[[str], None] = print,
 ) -> tuple[list[Scored], list[Scored]]:
     """Every candidate of the rounds and the finalists rescored, best first."""
