@@ -29,7 +29,7 @@ def test_a_candidate_stays_near_its_grasp_within_the_hand_limits():
     limits = read_joint_limits(ROBOT_URDF.read_text())
     rng = np.random.default_rng(3)
     for _ in range(20):
-        candidate = perturb(TOY_GRASP, rng)
+        candidate = perturb(TOY_GRASP, rng, limits)
         hand = candidate.closed_hand_rad
         assert np.all(hand >= limits.lower_rad[:16])
         assert np.all(hand <= limits.upper_rad[:16])
@@ -37,7 +37,9 @@ def test_a_candidate_stays_near_its_grasp_within_the_hand_limits():
         # The three fingers keep one curl: the synergy is what the search moves.
         for joints in FINGER_JOINTS:
             assert np.ptp(hand[list(joints)]) == 0
-    assert not np.allclose(perturb(TOY_GRASP, rng).point_in_palm_m, TOY_GRASP.point_in_palm_m)
+    assert not np.allclose(
+        perturb(TOY_GRASP, rng, limits).point_in_palm_m, TOY_GRASP.point_in_palm_m
+    )
 
 
 def test_the_expert_closes_the_hand_it_is_given():

@@ -270,7 +270,9 @@ class ScriptedExpert:
             raise ValueError(f"grasp_attempts must be at least 1, got {grasp_attempts}")
         self.task = task
         self._ik = ik or ArmInverseKinematics()
-        self._grasp = grasp or (TOY_GRASP if isinstance(task, PickPlace) else CUP_GRASP)
+        if grasp is None:
+            grasp = TOY_GRASP if isinstance(task, PickPlace) else CUP_GRASP
+        self._grasp = grasp
         self._first_aim_error_m = first_aim_error_m
         self._grasp_attempts = grasp_attempts
         self._push = push

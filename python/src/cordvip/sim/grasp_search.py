@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cordvip.sim.cell import ROBOT_URDF, read_joint_limits
+from cordvip.sim.cell import ROBOT_URDF, JointLimits, read_joint_limits
 from cordvip.sim.expert import TOY_GRASP, ArmInverseKinematics, Grasp, run_episode
 from cordvip.train.config import HAND_JOINTS
 
@@ -85,9 +85,8 @@ def trial_plan(first_seed: int, count: int) -> list[tuple[int, tuple[float, floa
     return [(first_seed + i, AIM_ERRORS_M[i % len(AIM_ERRORS_M)]) for i in range(count)]
 
 
-def perturb(grasp: Grasp, rng: np.random.Generator) -> Grasp:
-    """A candidate near `grasp`, its hand within the URDF's joint limits."""
-    limits = read_joint_limits(ROBOT_URDF.read_text())
+def perturb(grasp: Grasp, rng: np.random.Generator, limits: JointLimits) -> Grasp:
+    """A candidate near `grasp`, its hand within `limits` (the robot URDF's)."""
     point = grasp.point_in_palm_m + rng.uniform(-POINT_SPREAD_M, POINT_SPREAD_M, 3)
     hand = grasp.closed_hand_rad.copy()
     for joints in (*FINGER_JOINTS, *((j,) for j in THUMB_JOINTS)):
@@ -128,6 +127,7 @@ def search(
 ) -> tuple[list[Scored], list[Scored]]:
     """Every candidate of the rounds and the finalists rescored, best first."""
     rng = np.random.default_rng(options.rng_seed)
+    limits = read_joint_limits(ROBOT_URDF.read_text())
     plan = trial_plan(options.first_seed, options.trials)
     final_plan = trial_plan(options.first_seed + options.trials, options.final_trials)
     scored: list[Scored] = []
@@ -137,7 +137,7 @@ def search(
         report(f"round 0: the starting grasp holds {start_successes}/{len(plan)}")
         best = scored[0]
         for round_number in range(1, options.rounds + 1):
-            grasps = [perturb(best.grasp, rng) for _ in range(options.candidates_per_round)]
+            grasps = [perturb(best.grasp, rng, limits) for _ in range(options.candidates_per_round)]
             for grasp, successes in zip(grasps, score(grasps, plan, pool), strict=True):
                 scored.append(Scored(grasp, successes, len(plan), round_number))
             best = max(scored, key=lambda s: s.successes)
