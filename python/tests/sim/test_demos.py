@@ -36,7 +36,7 @@ from cordvip.sim.demos import (
     recovery_aim_error,
     register_objects,
 )
-from cordvip.sim.expert import ArmInverseKinematics
+from cordvip.sim.expert import TOY_GRASP, ArmInverseKinematics
 from cordvip.sim.objects import ASSETS_DIR
 from cordvip.sim.tasks import TASKS
 from cordvip.train.dataset.zarr_store import KNOWN_KEYS, read_dataset
@@ -228,7 +228,22 @@ def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_pa
     assert "--pushed-demos needs --record-via in-process" in capsys.readouterr().err
     assert main([*run, "--pushed-demos", "-2"]) == EXIT_USAGE
     assert "--pushed-demos must not be negative, got -2" in capsys.readouterr().err
+    assert (
+        main([*run, "--grasp", str(toy_grasp_file(tmp_path)), "--record-via", "edge"]) == EXIT_USAGE
+    )
+    assert "--grasp needs --record-via in-process" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def toy_grasp_file(folder):
+    """TOY_GRASP written as `--grasp` reads it."""
+    path = folder / "toy-grasp.json"
+    grasp = {
+        "point_in_palm_m": TOY_GRASP.point_in_palm_m.tolist(),
+        "closed_hand_rad": TOY_GRASP.closed_hand_rad.tolist(),
+    }
+    path.write_text(json.dumps(grasp))
+    return path
 
 
 def test_another_action_lookahead_is_refused_where_the_agent_records(tmp_path, capsys):
@@ -255,6 +270,7 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
             "--coordination-head-hidden", "32", "--down-dims", "16,32"]  # fmt: skip
     argv = ["make-bundle", "--task", "pickplace", "--demos", "1", "--recovery-demos", "1",
             "--pushed-demos", "1", "--action-lookahead-frames", "1",
+            "--grasp", str(toy_grasp_file(tmp_path)),
             "--out", str(out), "--steps", "2", "--batch-size", "8", "--train-batch-size", "4",
             "--freeze-frame-encoder", "--cordvip", str(cordvip_binary), "--no-progress",
             *tiny]  # fmt: skip
@@ -263,6 +279,10 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
     record = json.loads((out / "make-bundle.json").read_text())
     assert record["status"] == "done"
     assert record["command"].startswith("cordvip-sim make-bundle --task pickplace")
+    # The grasp the demonstrations were recorded with, by value: the file may not outlive it.
+    grasp = record["parameters"]["grasp"]
+    assert grasp["point_in_palm_m"] == TOY_GRASP.point_in_palm_m.tolist()
+    assert grasp["closed_hand_rad"] == TOY_GRASP.closed_hand_rad.tolist()
     recorded = record["stages"]["record"]
     assert recorded["seeds"] == [0]
     [recovery_seed] = recorded["recovery_seeds"]

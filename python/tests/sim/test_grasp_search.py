@@ -1,18 +1,22 @@
-"""The grasp search: trials, candidates within the hand's limits, and a tiny search run."""
+"""The grasp search: trials, candidates within the hand's limits, a tiny search run, and the
+grasp file it hands to the expert and the demonstrations."""
 
 import json
 
 import numpy as np
+import pytest
 
 import cordvip.sim  # noqa: F401 - sets the OpenGL back end before mujoco loads
 from cordvip.sim.cell import ROBOT_URDF, read_joint_limits
 from cordvip.sim.cli import main
+from cordvip.sim.demos import DemoError, record_demos
 from cordvip.sim.expert import OPEN_HAND, TOY_GRASP, Grasp, run_episode
 from cordvip.sim.grasp_search import (
     AIM_ERRORS_M,
     FINGER_JOINTS,
     SearchOptions,
     perturb,
+    read_grasp,
     search,
     trial_plan,
 )
@@ -74,3 +78,62 @@ def test_the_command_writes_every_score(tmp_path, capsys):
     assert document["options"]["trials"] == 1
     assert {"point_in_palm_m", "closed_hand_rad", "successes"} <= set(document["finalists"][0])
     assert "best: point_in_palm_m=" in capsys.readouterr().out
+    # The file hands its best grasp on, as written (rounded).
+    best = read_grasp(out)
+    assert np.allclose(best.point_in_palm_m, document["finalists"][0]["point_in_palm_m"])
+    assert np.allclose(best.closed_hand_rad, document["finalists"][0]["closed_hand_rad"])
+
+
+def write_grasp(path, grasp: Grasp):
+    path.write_text(
+        json.dumps(
+            {
+                "point_in_palm_m": grasp.point_in_palm_m.tolist(),
+                "closed_hand_rad": grasp.closed_hand_rad.tolist(),
+            }
+        )
+    )
+    return path
+
+
+def test_the_expert_and_the_demonstrations_grasp_with_the_grasp_file(tmp_path, capsys):
+    open_grasp = write_grasp(tmp_path / "open.json", Grasp(TOY_GRASP.point_in_palm_m, OPEN_HAND))
+    toy_grasp = write_grasp(tmp_path / "toy.json", TOY_GRASP)
+    flags = ["expert", "--task", "pickplace", "--seeds", "1", "--first-seed", "1"]
+    flags += ["--grasp-attempts", "1", "--grasp"]
+    assert main([*flags, str(toy_grasp)]) == 0
+    assert "pickplace: 1/1" in capsys.readouterr().out
+    assert main([*flags, str(open_grasp)]) == 0
+    assert "pickplace: 0/1" in capsys.readouterr().out
+    with pytest.raises(DemoError, match="only 0 of 1 demos succeeded"):
+        record_demos("pickplace", 1, 1, max_seeds=1, grasp=read_grasp(open_grasp))
+
+
+@pytest.mark.parametrize(
+    ("document", "message"),
+    [
+        ({"closed_hand_rad": [0.0] * 16}, "`point_in_palm_m` is missing"),
+        ({"point_in_palm_m": [0.0] * 3, "closed_hand_rad": [0.0] * 15}, "must be 16 finite"),
+        ({"point_in_palm_m": [0.0, 0.0, "x"], "closed_hand_rad": [0.0] * 16}, "not a list of"),
+        ({"point_in_palm_m": [0.5, 0.0, 0.0], "closed_hand_rad": [0.0] * 16}, "from the palm"),
+        ({"point_in_palm_m": [0.0] * 3, "closed_hand_rad": [9.0] * 16}, r"`closed_hand_rad\[0\]`"),
+        ({"finalists": []}, "`finalists` is empty"),
+        ([1, 2], "expected an object"),
+    ],
+)
+def test_a_bad_grasp_file_is_refused_naming_the_field(tmp_path, capsys, document, message):
+    path = tmp_path / "grasp.json"
+    path.write_text(json.dumps(document))
+    with pytest.raises(ValueError, match=message):
+        read_grasp(path)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["expert", "--grasp", str(path)])
+    assert exit_info.value.code == 2
+    assert "argument --grasp" in capsys.readouterr().err
+
+
+def test_a_grasp_file_that_is_not_json_is_refused(tmp_path):
+    path = tmp_path / "grasp.json"
+    path.write_text("{")
+    with pytest.raises(ValueError, match="not a readable JSON file"):
+        read_grasp(path)

@@ -60,12 +60,13 @@ from cordvip.sim.evaluate import (
 from cordvip.sim.expert import (
     GRASP_ATTEMPTS,
     ArmInverseKinematics,
+    Grasp,
     ScriptedExpert,
     observe,
     run_episode,
 )
 from cordvip.sim.expert_gateway import start_expert_gateway
-from cordvip.sim.grasp_search import SearchOptions, search, write_results
+from cordvip.sim.grasp_search import SearchOptions, read_grasp, search, write_results
 from cordvip.sim.server import DEFAULT_LISTEN, DEFAULT_REAL_TIME_FACTOR, start_server
 from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS
 from cordvip.sim.track_check import RESULTS_FILE as TRACK_RESULTS_FILE
@@ -116,6 +117,19 @@ def three_metres(text: str, names: str) -> tuple[float, float, float]:
 
 def aim_error(text: str) -> tuple[float, float, float]:
     return three_metres(text, "DX,DY,DZ")
+
+
+def grasp_file(text: str) -> Grasp:
+    try:
+        return read_grasp(Path(text))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from err
+
+
+GRASP_HELP = (
+    "a grasp-search results file (its best finalist) or one grasp object in the same form:"
+    " the grasp replaces the task's own (default: the expert's TOY_GRASP or CUP_GRASP)"
+)
 
 
 def camera_eye(text: str) -> tuple[float, float, float]:
@@ -196,6 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=GRASP_ATTEMPTS,
         help=f"PickPlace grasps before the expert gives up (default {GRASP_ATTEMPTS})",
     )
+    expert.add_argument("--grasp", type=grasp_file, metavar="FILE", help=GRASP_HELP)
 
     render = commands.add_parser("render", help="save one RGB and one depth PNG of a task's start")
     render.add_argument("--task", choices=list(TASKS), default="pickplace")
@@ -350,6 +365,13 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
         f" path on ({PUSH_OFFSET_M[0]:g}-{PUSH_OFFSET_M[1]:g} m, horizontal, from a step in"
         f" {PUSH_START_STEPS[0]}-{PUSH_START_STEPS[1]}), as the expert brings it back, on seeds"
         f" from the first seed + {PUSHED_SEED_OFFSET} (default 0)",
+    )
+    bundle.add_argument(
+        "--grasp",
+        type=grasp_file,
+        metavar="FILE",
+        help=f"{GRASP_HELP}; the expert grasps with it in every demonstration (in-process"
+        " recording only)",
     )
     bundle.add_argument(
         "--action-lookahead-frames",
@@ -586,6 +608,7 @@ def expert(args: argparse.Namespace) -> int:
                 ik,
                 aim_error_m=np.asarray(args.aim_error),
                 grasp_attempts=args.grasp_attempts,
+                grasp=args.grasp,
             )
             successes += episode.success
             measures = " ".join(f"{k}={v:.3f}" for k, v in episode.measures.items())
@@ -722,6 +745,7 @@ def make_bundle(args: argparse.Namespace, argv: list[str]) -> int:
         first_seed=args.first_seed,
         recovery_demos=args.recovery_demos,
         pushed_demos=args.pushed_demos,
+        grasp=args.grasp,
         action_lookahead_frames=args.action_lookahead_frames,
         record_via=args.record_via,
         preset=args.preset,

@@ -38,7 +38,14 @@ from google.protobuf import wrappers_pb2
 
 import cordvip.sim  # noqa: F401 - chooses the OpenGL back end before mujoco is imported
 from cordvip.sim.cell import DEFAULT_IMAGE_SIZE, Cell, pose_matrix, quat_to_rotation
-from cordvip.sim.expert import ArmInverseKinematics, ArmPush, Episode, file_origin, run_episode
+from cordvip.sim.expert import (
+    ArmInverseKinematics,
+    ArmPush,
+    Episode,
+    Grasp,
+    file_origin,
+    run_episode,
+)
 from cordvip.sim.objects import ASSETS_DIR
 from cordvip.sim.server import encode_intrinsics, encode_pose, object_models
 from cordvip.sim.tasks import TASKS, Task
@@ -167,6 +174,7 @@ def record_demos(
     max_seeds: int | None = None,
     log: Log = _quiet,
     kind: str = "nominal",
+    grasp: Grasp | None = None,
 ) -> RecordedDemos:
     """`count` successful expert episodes of `kind` from seeds `first_seed`, `first_seed + 1`, ...
 
@@ -180,6 +188,8 @@ def record_demos(
     - "pushed": the arm is pushed off the expert's path by `arm_push(seed)` and brought back;
       the episode is kept from the step at which the whole push is in the observation, so that
       the policy sees the way back from a state off the path without seeing the push.
+
+    `grasp` replaces the task's own grasp in every episode (ScriptedExpert).
     """
     if task_name not in TASKS:
         raise DemoError(f"unknown task {task_name!r} (known: {', '.join(TASKS)})")
@@ -207,7 +217,7 @@ def record_demos(
         started = time.perf_counter()
         aim_error_m = recovery_aim_error(seed) if recovery else None
         push = arm_push(seed) if kind == "pushed" else None
-        episode = run_episode(task_name, seed, ik, aim_error_m=aim_error_m, push=push)
+        episode = run_episode(task_name, seed, ik, aim_error_m=aim_error_m, push=push, grasp=grasp)
         kept = episode.success and (not recovery or bool(episode.missed_grasps_at))
         if not episode.success:
             verdict = "FAILED, skipped"

@@ -18,7 +18,8 @@ ten parameters are few enough that random search needs no model of them.
 What the score leaves out: how a learnt policy moves while the hand closes. The best grasp of
 the run in BENCHMARKS.md held 94 of 96 aimed-off trials where TOY_GRASP held 73, yet a
 policy trained on its demonstrations succeeded less often closed loop than one trained on
-TOY_GRASP's, so TOY_GRASP stays the expert's.
+TOY_GRASP's, so TOY_GRASP stays the expert's. `read_grasp` hands a search's best grasp (or
+one written by hand in the same form) to `cordvip-sim expert --grasp` and `make-bundle --grasp`.
 """
 
 from __future__ import annotations
@@ -49,6 +50,11 @@ POINT_SPREAD_M = 0.01
 JOINT_SPREAD_RAD = 0.3
 FINGER_JOINTS = ((1, 5, 9), (2, 6, 10), (3, 7, 11))  # MCP, PIP, DIP of the three fingers
 THUMB_JOINTS = (12, 13, 14, 15)
+# A grasp point further than this from the palm's origin is not on the hand (the LEAP hand's
+# finger tips reach about 0.15 m).
+MAX_POINT_FROM_PALM_M = 0.2
+# Results are written rounded to 1e-3 rad, so a joint at its limit may read a little past it.
+LIMIT_TOLERANCE_RAD = 1e-3
 
 
 @dataclass(frozen=True)
@@ -78,6 +84,52 @@ class Scored:
             "trials": self.trials,
             "round": self.round,
         }
+
+
+def read_grasp(path: Path) -> Grasp:
+    """The grasp a file holds: a grasp-search results file's best finalist, or one object with
+    the finalists' `point_in_palm_m` (3, m) and `closed_hand_rad` (the hand's joints in contract
+    order, within the robot URDF's limits). Raises ValueError naming the file and the field."""
+    try:
+        document = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: not a readable JSON file ({err})") from err
+    where = str(path)
+    if isinstance(document, dict) and "finalists" in document:
+        if not isinstance(document["finalists"], list) or not document["finalists"]:
+            raise ValueError(f"{where}: `finalists` is empty")
+        document, where = document["finalists"][0], f"{where}: finalists[0]"
+    if not isinstance(document, dict):
+        raise ValueError(f"{where}: expected an object with point_in_palm_m and closed_hand_rad")
+    limits = read_joint_limits(ROBOT_URDF.read_text())
+    fields = {"point_in_palm_m": 3, "closed_hand_rad": HAND_JOINTS}
+    values = {}
+    for name, length in fields.items():
+        try:
+            value = np.asarray(document[name], dtype=float)
+        except KeyError:
+            raise ValueError(f"{where}: `{name}` is missing") from None
+        except (TypeError, ValueError):
+            raise ValueError(f"{where}: `{name}` is not a list of numbers") from None
+        if value.shape != (length,) or not np.all(np.isfinite(value)):
+            raise ValueError(f"{where}: `{name}` must be {length} finite numbers")
+        values[name] = value
+    if np.linalg.norm(values["point_in_palm_m"]) > MAX_POINT_FROM_PALM_M:
+        raise ValueError(
+            f"{where}: `point_in_palm_m` is more than {MAX_POINT_FROM_PALM_M} m from the palm"
+        )
+    hand = values["closed_hand_rad"]
+    lower, upper = limits.lower_rad[:HAND_JOINTS], limits.upper_rad[:HAND_JOINTS]
+    outside = np.flatnonzero(
+        (hand < lower - LIMIT_TOLERANCE_RAD) | (hand > upper + LIMIT_TOLERANCE_RAD)
+    )
+    if outside.size:
+        j = int(outside[0])
+        raise ValueError(
+            f"{where}: `closed_hand_rad[{j}]` = {hand[j]:g} is outside the hand's limits"
+            f" [{lower[j]:g}, {upper[j]:g}]"
+        )
+    return Grasp(values["point_in_palm_m"], np.clip(hand, lower, upper))
 
 
 def trial_plan(first_seed: int, count: int) -> list[tuple[int, tuple[float, float, float]]]:

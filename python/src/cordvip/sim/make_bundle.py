@@ -44,6 +44,7 @@ from cordvip.sim.demos import (
     record_demos,
 )
 from cordvip.sim.edge_demos import record_dataset_via_edge
+from cordvip.sim.expert import Grasp
 from cordvip.sim.tasks import TASKS
 from cordvip.train.cli import MODEL_FLAGS, TRAIN_FLAGS, run_config_from_args
 from cordvip.train.config import preset_configs
@@ -73,6 +74,9 @@ class BundleOptions:
     # on ("recovery"), each from a push of the arm off the expert's path on ("pushed").
     recovery_demos: int = 0
     pushed_demos: int = 0
+    # The expert's grasp in every demonstration (`cordvip-sim grasp-search`'s); None keeps the
+    # task's own. In-process recording only.
+    grasp: Grasp | None = None
     # Each frame's action is the measured state this many frames on: the authors' 2, or the
     # frames by which the cell's servos lag their targets; in-process recording only.
     action_lookahead_frames: int = ACTION_LOOKAHEAD_FRAMES
@@ -110,6 +114,11 @@ class BundleOptions:
     def to_dict(self) -> dict[str, Any]:
         values = dataclasses.asdict(self)
         values["out"] = str(self.out)
+        if self.grasp is not None:
+            values["grasp"] = {
+                "point_in_palm_m": self.grasp.point_in_palm_m.tolist(),
+                "closed_hand_rad": self.grasp.closed_hand_rad.tolist(),
+            }
         values["cordvip"] = None if self.cordvip is None else str(self.cordvip)
         return values
 
@@ -242,6 +251,8 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
     ):
         # The agent's recorder applies the authors' rule itself.
         raise DemoError("--action-lookahead-frames needs --record-via in-process")
+    if options.grasp is not None and options.record_via != "in-process":
+        raise DemoError("--grasp needs --record-via in-process")
     binary = find_cordvip_binary(options.cordvip)
     if options.threads is not None:
         torch.set_num_threads(options.threads)
@@ -291,14 +302,18 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         )
         recorded(summary.seeds, summary.skipped_seeds)
     else:
-        demos = record_demos(options.task, options.demos, options.first_seed, log=log)
+        demos = record_demos(
+            options.task, options.demos, options.first_seed, log=log, grasp=options.grasp
+        )
         nominal_seeds = demos.seeds
         extra_seeds: dict[str, list[int]] = {}
         for kind, count in options.extra_demos().items():
             if not count:
                 continue
             first_seed = options.first_seed + EXTRA_DEMO_SEED_OFFSETS[kind]
-            more = record_demos(options.task, count, first_seed, log=log, kind=kind)
+            more = record_demos(
+                options.task, count, first_seed, log=log, kind=kind, grasp=options.grasp
+            )
             extra_seeds[f"{kind}_seeds"] = more.seeds
             extra_seeds[f"{kind}_skipped_seeds"] = more.skipped_seeds
             demos.episodes.extend(more.episodes)
