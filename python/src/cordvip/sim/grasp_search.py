@@ -51,7 +51,7 @@ JOINT_SPREAD_RAD = 0.3
 FINGER_JOINTS = ((1, 5, 9), (2, 6, 10), (3, 7, 11))  # MCP, PIP, DIP of the three fingers
 THUMB_JOINTS = (12, 13, 14, 15)
 # A grasp point further than this from the palm's origin is not on the hand (the LEAP hand's
-# finger tips reach about 0.15 m).
+# farthest surface point, the finger tips stretched, is about 0.17 m from it).
 MAX_POINT_FROM_PALM_M = 0.2
 # Results are written rounded to 1e-3 rad, so a joint at its limit may read a little past it.
 LIMIT_TOLERANCE_RAD = 1e-3
