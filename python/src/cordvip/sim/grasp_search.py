@@ -18,8 +18,10 @@ ten parameters are few enough that random search needs no model of them.
 What the score leaves out: how a learnt policy moves while the hand closes. The best grasp of
 the run in BENCHMARKS.md held 94 of 96 aimed-off trials where TOY_GRASP held 73, yet a
 policy trained on its demonstrations succeeded less often closed loop than one trained on
-TOY_GRASP's, so TOY_GRASP stays the expert's. `read_grasp` hands a search's best grasp (or
-one written by hand in the same form) to `cordvip-sim expert --grasp` and `make-bundle --grasp`.
+TOY_GRASP's; with pushed demonstrations (which correct the policy's approach) it made the
+shipped bundle. `read_grasp` hands a search's best grasp (or one written by hand in the same
+form, as assets/grasps/toy-searched.json) to `cordvip-sim expert --grasp` and
+`make-bundle --grasp`.
 """
 
 from __future__ import annotations
