@@ -173,10 +173,12 @@ pub fn connect(
         arm: Box::new(SimArm {
             link: SimLink::connect(url, timeout, "arm")?,
             target: Arc::clone(&target),
+            limits: limits.clone(),
         }),
         hand: Box::new(SimHand {
             link: SimLink::connect(url, timeout, "hand")?,
             target,
+            limits: limits.clone(),
         }),
         camera: Some(Box::new(SimCamera {
             link: SimLink::connect(url, timeout, "camera")?,
@@ -241,14 +243,20 @@ fn lock<'a, T>(mutex: &'a Mutex<T>, device: &str) -> Result<MutexGuard<'a, T>, D
         .map_err(|_| DriverError::new(device, "shared state lock poisoned"))
 }
 
+// A hold commands where the joints are. The physics lets a joint pressed
+// against its stop read a little past it, and the cell refuses a target
+// outside its limits, so a hold goes to the measured position clamped into
+// the agent's limits (inside the cell's, checked at connect).
 struct SimArm {
     link: SimLink,
     target: Arc<Mutex<JointVector>>,
+    limits: SafetyLimits,
 }
 
 struct SimHand {
     link: SimLink,
     target: Arc<Mutex<JointVector>>,
+    limits: SafetyLimits,
 }
 
 impl Arm for SimArm {
@@ -273,7 +281,7 @@ impl Arm for SimArm {
     }
 
     fn hold(&mut self) -> Result<(), DriverError> {
-        let (position, _) = self.link.read()?;
+        let position = self.limits.clamp_position(&self.link.read()?.0);
         let target = {
             let mut shared = lock(&self.target, "arm")?;
             shared[HAND_JOINTS..].copy_from_slice(&position[HAND_JOINTS..]);
@@ -305,7 +313,7 @@ impl Hand for SimHand {
     }
 
     fn hold(&mut self) -> Result<(), DriverError> {
-        let (position, _) = self.link.read()?;
+        let position = self.limits.clamp_position(&self.link.read()?.0);
         let target = {
             let mut shared = lock(&self.target, "hand")?;
             shared[..HAND_JOINTS].copy_from_slice(&position[..HAND_JOINTS]);
