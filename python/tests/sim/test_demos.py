@@ -238,11 +238,7 @@ def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_pa
 def toy_grasp_file(folder):
     """TOY_GRASP written as `--grasp` reads it."""
     path = folder / "toy-grasp.json"
-    grasp = {
-        "point_in_palm_m": TOY_GRASP.point_in_palm_m.tolist(),
-        "closed_hand_rad": TOY_GRASP.closed_hand_rad.tolist(),
-    }
-    path.write_text(json.dumps(grasp))
+    path.write_text(json.dumps(TOY_GRASP.as_json()))
     return path
 
 

@@ -85,14 +85,7 @@ def test_the_command_writes_every_score(tmp_path, capsys):
 
 
 def write_grasp(path, grasp: Grasp):
-    path.write_text(
-        json.dumps(
-            {
-                "point_in_palm_m": grasp.point_in_palm_m.tolist(),
-                "closed_hand_rad": grasp.closed_hand_rad.tolist(),
-            }
-        )
-    )
+    path.write_text(json.dumps(grasp.as_json()))
     return path
 
 

@@ -40,6 +40,13 @@ class Grasp:
     point_in_palm_m: np.ndarray
     closed_hand_rad: np.ndarray
 
+    def as_json(self) -> dict[str, list[float]]:
+        """The form grasp files hold (grasp_search.read_grasp reads it back)."""
+        return {
+            "point_in_palm_m": self.point_in_palm_m.tolist(),
+            "closed_hand_rad": self.closed_hand_rad.tolist(),
+        }
+
 
 # Found by trying grasps in the simulator: a random search over grasp point and synergy on six
 # PickPlace seeds, the best checked on 24 more. The toy wants the thumb far under the palm

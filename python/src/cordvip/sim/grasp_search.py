@@ -79,9 +79,9 @@ class Scored:
     round: int  # 0: the grasp the search starts from
 
     def as_json(self) -> dict:
+        rounded = Grasp(self.grasp.point_in_palm_m.round(4), self.grasp.closed_hand_rad.round(3))
         return {
-            "point_in_palm_m": self.grasp.point_in_palm_m.round(4).tolist(),
-            "closed_hand_rad": self.grasp.closed_hand_rad.round(3).tolist(),
+            **rounded.as_json(),
             "successes": self.successes,
             "trials": self.trials,
             "round": self.round,

@@ -114,11 +114,7 @@ class BundleOptions:
     def to_dict(self) -> dict[str, Any]:
         values = dataclasses.asdict(self)
         values["out"] = str(self.out)
-        if self.grasp is not None:
-            values["grasp"] = {
-                "point_in_palm_m": self.grasp.point_in_palm_m.tolist(),
-                "closed_hand_rad": self.grasp.closed_hand_rad.tolist(),
-            }
+        values["grasp"] = None if self.grasp is None else self.grasp.as_json()
         values["cordvip"] = None if self.cordvip is None else str(self.cordvip)
         return values
 
