@@ -18,6 +18,9 @@ from cordvip.sim.cell import quat_to_rotation
 from cordvip.sim.cli import EXIT_USAGE, main
 from cordvip.sim.demos import (
     BUILD_COMMAND,
+    CARRY_PUSH_OFFSET_M,
+    CARRY_PUSH_START_STEPS,
+    CARRY_PUSHED_SEED_OFFSET,
     PUSH_OFFSET_M,
     PUSH_START_STEPS,
     PUSHED_SEED_OFFSET,
@@ -216,9 +219,30 @@ def test_a_pushed_demo_starts_with_the_arm_pushed_off_the_path():
         record_demos("pickplace", 1, kind="shoved")
 
 
+def test_a_carry_pushed_demo_starts_with_the_toy_in_the_hand_pushed_off_the_way():
+    pushed = record_demos("pickplace", 1, first_seed=CARRY_PUSHED_SEED_OFFSET, kind="carry-pushed")
+    [episode] = pushed.episodes
+    push = arm_push(episode.seed, "carry")
+    assert push.phase == "carry"
+    assert push.offset_m[2] == 0.0
+    assert CARRY_PUSH_OFFSET_M[0] <= np.linalg.norm(push.offset_m) <= CARRY_PUSH_OFFSET_M[1]
+    assert CARRY_PUSH_START_STEPS[0] <= push.start_step <= CARRY_PUSH_START_STEPS[1]
+    assert episode.success, episode.measures
+    assert episode.push_recovering_from == 0
+    # Kept from the push's peak on: the toy is already lifted, and the hand holds it.
+    toy_height_m = episode.object_poses["toy"][:, 2]
+    assert toy_height_m[0] > toy_height_m[-1] + 0.05
+    assert episode.joint_state[0][1] > 1.0
+    # Drawn from a stream of its own: not the pushed demonstration's push of that seed.
+    assert not np.allclose(push.offset_m, arm_push(episode.seed).offset_m)
+    assert pushed.seeds == [CARRY_PUSHED_SEED_OFFSET + len(pushed.skipped_seeds)]
+
+
 def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_path, capsys):
     with pytest.raises(DemoError, match="grasps again after a miss"):
         record_demos("flipcup", 1, kind="recovery")
+    with pytest.raises(DemoError, match="flipcup: carry-pushed demonstrations need an expert"):
+        record_demos("flipcup", 1, kind="carry-pushed")
     run = ["make-bundle", "--demos", "1", "--out", str(tmp_path / "run")]
     assert main([*run, "--recovery-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
     assert "--recovery-demos needs --record-via in-process" in capsys.readouterr().err
@@ -228,6 +252,10 @@ def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_pa
     assert "--pushed-demos needs --record-via in-process" in capsys.readouterr().err
     assert main([*run, "--pushed-demos", "-2"]) == EXIT_USAGE
     assert "--pushed-demos must not be negative, got -2" in capsys.readouterr().err
+    assert main([*run, "--carry-pushed-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
+    assert "--carry-pushed-demos needs --record-via in-process" in capsys.readouterr().err
+    assert main([*run, "--carry-pushed-demos", "-1"]) == EXIT_USAGE
+    assert "--carry-pushed-demos must not be negative, got -1" in capsys.readouterr().err
     assert (
         main([*run, "--grasp", str(toy_grasp_file(tmp_path)), "--record-via", "edge"]) == EXIT_USAGE
     )
@@ -265,7 +293,7 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
             "--attention-ff-dim", "64", "--contact-head-hidden", "64",
             "--coordination-head-hidden", "32", "--down-dims", "16,32"]  # fmt: skip
     argv = ["make-bundle", "--task", "pickplace", "--demos", "1", "--recovery-demos", "1",
-            "--pushed-demos", "1", "--action-lookahead-frames", "1",
+            "--pushed-demos", "1", "--carry-pushed-demos", "1", "--action-lookahead-frames", "1",
             "--grasp", str(toy_grasp_file(tmp_path)),
             "--out", str(out), "--steps", "2", "--batch-size", "8", "--train-batch-size", "4",
             "--freeze-frame-encoder", "--cordvip", str(cordvip_binary), "--no-progress",
@@ -285,7 +313,14 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
     assert recovery_seed >= RECOVERY_SEED_OFFSET
     [pushed_seed] = recorded["pushed_seeds"]
     assert pushed_seed >= PUSHED_SEED_OFFSET
-    assert record["stages"]["dataset"]["seeds"] == [0, recovery_seed, pushed_seed]
+    [carry_pushed_seed] = recorded["carry_pushed_seeds"]
+    assert carry_pushed_seed >= CARRY_PUSHED_SEED_OFFSET
+    assert record["stages"]["dataset"]["seeds"] == [
+        0,
+        recovery_seed,
+        pushed_seed,
+        carry_pushed_seed,
+    ]
     assert record["stages"]["dataset"]["action_lookahead_frames"] == 1
     # Each action is the state one frame on, within each episode (its last frame: its own).
     data = read_dataset(out / "data.zarr", ["joint_state", "joint_action"])

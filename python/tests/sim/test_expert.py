@@ -9,6 +9,7 @@ import cordvip.sim  # noqa: F401 - sets the OpenGL back end before mujoco loads
 from cordvip.sim.cell import ROBOT_URDF, read_joint_limits
 from cordvip.sim.expert import (
     APPROACH_SPEED_M_PER_S,
+    HELD_RISE_M,
     TOY_GRASP,
     ArmInverseKinematics,
     ArmPush,
@@ -150,6 +151,17 @@ def test_a_push_ramps_up_then_goes_back_at_the_approach_speed():
     np.testing.assert_array_equal(ArmPush(0, np.zeros(3)).offset_at(5), 0.0)
 
 
+def test_a_push_is_undone_at_its_first_step_back_on_the_path():
+    push = ArmPush(start_step=2, offset_m=np.array([0.0, 0.04, 0.0]), ramp_steps=2)
+    # 4 cm back at 1.6 cm a step: two steps still off, the third on the path.
+    assert push.undone_at == push.recovering_from + 2
+    assert push.offset_at(push.undone_at - 1)[1] > 0.0
+    np.testing.assert_array_equal(push.offset_at(push.undone_at), 0.0)
+    assert ArmPush(0, np.zeros(3)).undone_at == ArmPush(0, np.zeros(3)).recovering_from
+    with pytest.raises(ValueError, match="push phase 'lift' is not one of approach, carry"):
+        ArmPush(0, np.zeros(3), phase="lift")
+
+
 # Toward the robot: away from the toy's side, so the pushed hand does not sweep it.
 PUSH = ArmPush(start_step=3, offset_m=np.array([0.0, 0.04, 0.0]))
 PUSH_COMPARED_FRAMES = 12
@@ -179,3 +191,53 @@ def test_a_pushed_arm_is_brought_back_to_the_path_and_grasps(demo, ik):
     # Three steps at the approach speed take 4 cm back: the path is the expert's again.
     back = PUSH.recovering_from + 3
     np.testing.assert_allclose(commanded_off_m[back:], 0.0, atol=1e-3)
+
+
+# Toward the robot, off the straight line from the toy to the bowl (base -x), and late enough
+# in seed 1's carry of 9 steps that the hand reaches the bowl before the push is undone.
+CARRY_PUSH = ArmPush(start_step=5, offset_m=np.array([0.0, 0.06, 0.0]), phase="carry")
+
+
+def test_a_hand_pushed_while_carrying_is_back_over_the_bowl_before_it_lets_go(demo, ik):
+    pushed = run_episode("pickplace", 1, ik, push=CARRY_PUSH)
+    assert pushed.success, pushed.measures
+    assert demo.push_recovering_from is None
+    carry_from = pushed.push_recovering_from - CARRY_PUSH.recovering_from
+    # Until the carry the episode is the expert's own: the grasp, the lift.
+    np.testing.assert_allclose(pushed.commanded[:carry_from], demo.commanded[:carry_from])
+    assert pushed.object_poses["toy"][carry_from, 2] > demo.object_poses["toy"][0, 2] + HELD_RISE_M
+
+    def grasp_points_m(joints: np.ndarray) -> np.ndarray:
+        return np.array([ik.palm_point(q, TOY_GRASP.point_in_palm_m)[0] for q in joints])
+
+    peak = carry_from + CARRY_PUSH.recovering_from - 1
+    commanded_off_m = (
+        grasp_points_m(pushed.commanded[peak : peak + 1])[0]
+        - grasp_points_m(demo.commanded[peak : peak + 1])[0]
+    )
+    np.testing.assert_allclose(commanded_off_m, CARRY_PUSH.offset_m, atol=1e-3)
+
+    def opens_at(episode) -> int:
+        # The first finger's MCP target falls from the closed grasp as the hand lets go.
+        closed = TOY_GRASP.closed_hand_rad[1]
+        closed_from = int(np.argmax(np.isclose(episode.commanded[:, 1], closed)))
+        return closed_from + int(np.argmax(episode.commanded[closed_from:, 1] < closed - 1e-6))
+
+    # The expert waits over the bowl until the push is undone, two steps on the path, then
+    # opens the hand.
+    assert opens_at(pushed) >= carry_from + CARRY_PUSH.undone_at + 2
+    assert opens_at(pushed) > opens_at(demo)
+    over_bowl_m = grasp_points_m(demo.commanded[opens_at(demo) - 1 : opens_at(demo)])
+    np.testing.assert_allclose(
+        grasp_points_m(pushed.commanded[opens_at(pushed) - 2 : opens_at(pushed)]),
+        over_bowl_m.repeat(2, axis=0),
+        atol=1e-3,
+    )
+    # Cut at the way back, the episode says where it starts.
+    assert pushed.since(carry_from).push_recovering_from == CARRY_PUSH.recovering_from
+    assert pushed.since(pushed.steps - 1).push_recovering_from is None
+
+
+def test_only_pickplace_pushes_the_hand_while_carrying(ik):
+    with pytest.raises(ValueError, match="flipcup: a push during the carry needs PickPlace"):
+        run_episode("flipcup", 0, ik, push=CARRY_PUSH)

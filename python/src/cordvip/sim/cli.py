@@ -35,6 +35,9 @@ from cordvip.sim.cell import (
     camera_looking_at_workspace,
 )
 from cordvip.sim.demos import (
+    CARRY_PUSH_OFFSET_M,
+    CARRY_PUSH_START_STEPS,
+    CARRY_PUSHED_SEED_OFFSET,
     DEFAULT_STATIC_OBJECT_POINTS,
     PUSH_OFFSET_M,
     PUSH_START_STEPS,
@@ -365,6 +368,16 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
         f" path on ({PUSH_OFFSET_M[0]:g}-{PUSH_OFFSET_M[1]:g} m, horizontal, from a step in"
         f" {PUSH_START_STEPS[0]}-{PUSH_START_STEPS[1]}), as the expert brings it back, on seeds"
         f" from the first seed + {PUSHED_SEED_OFFSET} (default 0)",
+    )
+    bundle.add_argument(
+        "--carry-pushed-demos",
+        type=int,
+        default=0,
+        help="also this many PickPlace demonstrations recorded from a push of the arm on its way"
+        f" to the bowl ({CARRY_PUSH_OFFSET_M[0]:g}-{CARRY_PUSH_OFFSET_M[1]:g} m, horizontal,"
+        f" from step {CARRY_PUSH_START_STEPS[0]}-{CARRY_PUSH_START_STEPS[1]} of the carry), as"
+        " the expert brings the toy back over the bowl before letting go, on seeds from the"
+        f" first seed + {CARRY_PUSHED_SEED_OFFSET} (default 0)",
     )
     bundle.add_argument(
         "--grasp",
@@ -745,6 +758,7 @@ def make_bundle(args: argparse.Namespace, argv: list[str]) -> int:
         first_seed=args.first_seed,
         recovery_demos=args.recovery_demos,
         pushed_demos=args.pushed_demos,
+        carry_pushed_demos=args.carry_pushed_demos,
         grasp=args.grasp,
         action_lookahead_frames=args.action_lookahead_frames,
         record_via=args.record_via,

@@ -62,8 +62,11 @@ POINTCLOUD_SERVICE_NAME = "cordvip.v1.PointCloudService"
 # through the edge agent's recording path (cordvip.sim.edge_demos says what differs).
 RECORD_VIA = ("in-process", "edge")
 # What demonstrations `record_demos` records: the expert's own episodes; episodes from a
-# missed first grasp on ("recovery"); episodes from a push of the arm on ("pushed", ArmPush).
-DEMO_KINDS = ("nominal", "recovery", "pushed")
+# missed first grasp on ("recovery"); episodes from a push of the arm on ("pushed", ArmPush),
+# on its way to the toy, or on its way to the bowl with the toy in the hand ("carry-pushed").
+DEMO_KINDS = ("nominal", "recovery", "pushed", "carry-pushed")
+# The push phase (ArmPush) of each pushed kind.
+PUSH_KINDS = {"pushed": "approach", "carry-pushed": "carry"}
 # Recovery demonstrations: how far off the first grasp aims, m, a length range that
 # PickPlace's grasp mostly misses by (BENCHMARKS.md: it takes 1 cm in most directions, 2 cm in
 # some); the tasks whose expert grasps again; and the random stream beside a seed's placement
@@ -78,12 +81,25 @@ RECOVERY_RNG_STREAM = 1
 PUSH_OFFSET_M = (0.015, 0.05)
 PUSH_START_STEPS = (1, 7)
 PUSH_RNG_STREAM = 2
+# Carry-pushed demonstrations: pushes of up to 8 cm, about the 3-8 cm by which closed-loop
+# policies let go of the toy outside the bowl's wall (BENCHMARKS.md), starting within the
+# first steps of the carry (5-10 steps at the travel speed), so that most of the way back is
+# still travel; the tasks whose script carries an object to a place; their random stream.
+CARRY_PUSH_OFFSET_M = (0.02, 0.08)
+CARRY_PUSH_START_STEPS = (0, 3)
+CARRY_PUSH_TASKS = ("pickplace",)
+CARRY_PUSH_RNG_STREAM = 3
 # make-bundle plays recovery and pushed demonstrations on seeds from its first seed + these,
 # clear of the demonstrations' own, of each other's and of the evaluations' (BENCHMARKS.md's
 # start at 100).
 RECOVERY_SEED_OFFSET = 10_000
 PUSHED_SEED_OFFSET = 20_000
-EXTRA_DEMO_SEED_OFFSETS = {"recovery": RECOVERY_SEED_OFFSET, "pushed": PUSHED_SEED_OFFSET}
+CARRY_PUSHED_SEED_OFFSET = 30_000
+EXTRA_DEMO_SEED_OFFSETS = {
+    "recovery": RECOVERY_SEED_OFFSET,
+    "pushed": PUSHED_SEED_OFFSET,
+    "carry-pushed": CARRY_PUSHED_SEED_OFFSET,
+}
 
 # The authors' static object in two-object tasks (their evaluation script): 200 points.
 DEFAULT_STATIC_OBJECT_POINTS = 200
@@ -156,15 +172,18 @@ def recovery_aim_error(seed: int) -> np.ndarray:
     return length_m * np.array([np.cos(direction_rad), np.sin(direction_rad), 0.0])
 
 
-def arm_push(seed: int) -> ArmPush:
-    """The push of a pushed demonstration: horizontal, its direction, length (within
-    PUSH_OFFSET_M) and start step (within PUSH_START_STEPS) drawn from the seed."""
-    rng = np.random.default_rng([seed, PUSH_RNG_STREAM])
+def arm_push(seed: int, phase: str = "approach") -> ArmPush:
+    """The push of a pushed ("approach") or carry-pushed ("carry") demonstration: horizontal,
+    its direction, length (within PUSH_OFFSET_M, CARRY_PUSH_OFFSET_M) and start step (within
+    PUSH_START_STEPS, CARRY_PUSH_START_STEPS) drawn from the seed."""
+    carry = phase == "carry"
+    rng = np.random.default_rng([seed, CARRY_PUSH_RNG_STREAM if carry else PUSH_RNG_STREAM])
     direction_rad = rng.uniform(0.0, 2.0 * np.pi)
-    length_m = rng.uniform(*PUSH_OFFSET_M)
-    start_step = int(rng.integers(PUSH_START_STEPS[0], PUSH_START_STEPS[1] + 1))
+    length_m = rng.uniform(*(CARRY_PUSH_OFFSET_M if carry else PUSH_OFFSET_M))
+    first, last = CARRY_PUSH_START_STEPS if carry else PUSH_START_STEPS
+    start_step = int(rng.integers(first, last + 1))
     offset_m = length_m * np.array([np.cos(direction_rad), np.sin(direction_rad), 0.0])
-    return ArmPush(start_step, offset_m)
+    return ArmPush(start_step, offset_m, phase=phase)
 
 
 def record_demos(
@@ -188,6 +207,8 @@ def record_demos(
     - "pushed": the arm is pushed off the expert's path by `arm_push(seed)` and brought back;
       the episode is kept from the step at which the whole push is in the observation, so that
       the policy sees the way back from a state off the path without seeing the push.
+    - "carry-pushed": the same with `arm_push(seed, "carry")`, while the hand carries the toy
+      to the bowl; the expert lets go only once the hand is back over it. PickPlace only.
 
     `grasp` replaces the task's own grasp in every episode (ScriptedExpert).
     """
@@ -203,6 +224,11 @@ def record_demos(
             f"{task_name}: recovery demonstrations need an expert that grasps again after a"
             f" miss ({', '.join(RECOVERY_TASKS)})"
         )
+    if kind == "carry-pushed" and task_name not in CARRY_PUSH_TASKS:
+        raise DemoError(
+            f"{task_name}: carry-pushed demonstrations need an expert that carries an object"
+            f" to a place ({', '.join(CARRY_PUSH_TASKS)})"
+        )
     max_seeds = (6 if recovery else 2) * count if max_seeds is None else max_seeds
     label = "demo" if kind == "nominal" else f"{kind} demo"
     ik = ArmInverseKinematics()
@@ -216,8 +242,10 @@ def record_demos(
             )
         started = time.perf_counter()
         aim_error_m = recovery_aim_error(seed) if recovery else None
-        push = arm_push(seed) if kind == "pushed" else None
+        phase = PUSH_KINDS.get(kind)
+        push = None if phase is None else arm_push(seed, phase)
         episode = run_episode(task_name, seed, ik, aim_error_m=aim_error_m, push=push, grasp=grasp)
+        # A success has carried the toy, so its push has happened, whatever the phase.
         kept = episode.success and (not recovery or bool(episode.missed_grasps_at))
         if not episode.success:
             verdict = "FAILED, skipped"
@@ -226,12 +254,13 @@ def record_demos(
         elif recovery:
             verdict = f"kept from step {episode.missed_grasps_at[0]} (the missed grasp)"
             episode = episode.since(episode.missed_grasps_at[0])
-        elif push is not None:
+        elif episode.push_recovering_from is not None:
             verdict = (
-                f"kept from step {push.recovering_from} (pushed"
-                f" {100 * np.linalg.norm(push.offset_m):.1f} cm from step {push.start_step})"
+                f"kept from step {episode.push_recovering_from} (pushed"
+                f" {100 * np.linalg.norm(push.offset_m):.1f} cm from step {push.start_step}"
+                f" of the {push.phase})"
             )
-            episode = episode.since(push.recovering_from)
+            episode = episode.since(episode.push_recovering_from)
         else:
             verdict = "kept"
         log(

@@ -103,8 +103,12 @@ HELD_RISE_M = LIFT_M / 2
 # to rest before the task's success test.
 SETTLE_STEPS = 3
 
-# Pushed demonstrations (ArmPush): control steps over which a push reaches its full offset.
+# Pushed demonstrations (ArmPush): control steps over which a push reaches its full offset,
+# and where in the script a push counts its steps from: the episode's start ("approach", the
+# hand on its way to the toy) or the step at which the hand, holding the toy, sets off for the
+# bowl ("carry", PickPlace only).
 PUSH_RAMP_STEPS = 3
+PUSH_PHASES = ("approach", "carry")
 
 IK_ITERATIONS = 100
 IK_DAMPING = 1e-4
@@ -184,21 +188,34 @@ class ArmPush:
     would put it there, so that a demonstration shows the way back (noise injection in the
     spirit of DART, Laskey et al. 2017: states off the expert's path, labelled by the expert).
 
-    From control step `start_step` the grasp point's targets leave the script's waypoints,
-    reaching `offset_m` (base frame) in `ramp_steps` equal parts, then return to them at the
-    approach speed while the script goes on. The script itself, its waypoints and the object
-    poses it aims at, is not changed by the push.
+    From control step `start_step` of its phase (PUSH_PHASES) the grasp point's targets leave
+    the script's waypoints, reaching `offset_m` (base frame) in `ramp_steps` equal parts, then
+    return to them at the approach speed while the script goes on. The script itself, its
+    waypoints and the object poses it aims at, is not changed by the push; PickPlace's script
+    only waits over the bowl until the push is undone before it lets go.
     """
 
     start_step: int
     offset_m: np.ndarray
     ramp_steps: int = PUSH_RAMP_STEPS
+    phase: str = "approach"
+
+    def __post_init__(self) -> None:
+        if self.phase not in PUSH_PHASES:
+            raise ValueError(f"push phase {self.phase!r} is not one of {', '.join(PUSH_PHASES)}")
 
     @property
     def recovering_from(self) -> int:
         """The first control step whose observation holds the whole push and from which every
         target brings the hand back: where a demonstration of the way back starts."""
         return self.start_step + self.ramp_steps
+
+    @property
+    def undone_at(self) -> int:
+        """The first control step whose targets are the script's own again."""
+        length_m = float(np.linalg.norm(self.offset_m))
+        back_m_per_step = APPROACH_SPEED_M_PER_S * CONTROL_PERIOD_S
+        return self.recovering_from + max(0, int(np.ceil(length_m / back_m_per_step)) - 1)
 
     def offset_at(self, step: int) -> np.ndarray:
         """How far the targets of control step `step` (counted from 0) are off the script's."""
@@ -260,7 +277,8 @@ class ScriptedExpert:
     empty. With `first_aim_error_m` its first grasp is shown every object that far (base
     frame) from where it is, the way a pose estimate that far off would show it; later grasps
     see the true poses. FlipCup's script makes one grasp. With `push` the arm's targets are
-    pushed off the script's path and brought back (ArmPush). `grasp` replaces the task's own
+    pushed off the script's path and brought back (ArmPush); `push_phase_from` is the control
+    step its phase began at, None while it has not. `grasp` replaces the task's own
     (TOY_GRASP, CUP_GRASP), for a search over grasps.
     """
 
@@ -277,6 +295,8 @@ class ScriptedExpert:
             raise ValueError(f"no scripted expert for task {task.name}")
         if grasp_attempts < 1:
             raise ValueError(f"grasp_attempts must be at least 1, got {grasp_attempts}")
+        if push is not None and push.phase == "carry" and not isinstance(task, PickPlace):
+            raise ValueError(f"{task.name}: a push during the carry needs PickPlace's script")
         self.task = task
         self._ik = ik or ArmInverseKinematics()
         if grasp is None:
@@ -285,6 +305,9 @@ class ScriptedExpert:
         self._first_aim_error_m = first_aim_error_m
         self._grasp_attempts = grasp_attempts
         self._push = push
+        self.push_phase_from: int | None = (
+            0 if push is not None and push.phase == "approach" else None
+        )
         self._attempt = 0
         self._steps = 0
         self.missed_grasps_at: list[int] = []
@@ -306,8 +329,8 @@ class ScriptedExpert:
         if waypoint is None:
             return None
         aimed = waypoint
-        if self._push is not None:
-            offset_m = self._push.offset_at(self._steps)
+        if self._push is not None and self.push_phase_from is not None:
+            offset_m = self._push.offset_at(self._steps - self.push_phase_from)
             aimed = replace(waypoint, grasp_point_m=waypoint.grasp_point_m + offset_m)
         progress.targets_rad = self._ik.solve(
             progress.targets_rad, aimed, self._grasp.point_in_palm_m
@@ -372,6 +395,12 @@ class ScriptedExpert:
         for _ in range(steps):
             yield self._now.waypoint
 
+    def _steps_until_push_undone(self) -> int:
+        """Control steps from the next one until the push's targets are the script's again."""
+        if self._push is None or self.push_phase_from is None:
+            return 0
+        return max(0, self.push_phase_from + self._push.undone_at - self._steps)
+
     # ---- the task scripts -----------------------------------------------------------------
 
     def _pick_place(self) -> Iterator[Waypoint]:
@@ -397,8 +426,12 @@ class ScriptedExpert:
         toy_from_grasp_point = self._pose(TOY.object_id)[:3, 3] - self._now.waypoint.grasp_point_m
         bowl = self._pose(BOWL.object_id)
         over_bowl = bowl[:3, 3] + UP * (BOWL_HEIGHT_M + DROP_ABOVE_RIM_M) - toy_from_grasp_point
+        if self._push is not None and self._push.phase == "carry":
+            self.push_phase_from = self._steps
         yield from self.move(over_bowl)
-        yield from self.hold(2)
+        # A pushed hand is back over the bowl before it lets go: a demonstration never drops
+        # the toy beside it.
+        yield from self.hold(2 + self._steps_until_push_undone())
         yield from self.shape_hand(OPEN_HAND, steps=OPEN_STEPS)
         yield from self.move(over_bowl + UP * RETREAT_M, speed_m_per_s=APPROACH_SPEED_M_PER_S)
         yield from self.hold(3)
@@ -484,6 +517,9 @@ class Episode:
     object_poses: dict[str, np.ndarray] = field(default_factory=dict)  # (T, 7) xyz + wxyz
     # Control steps at which the expert found its lifted hand empty (PickPlace).
     missed_grasps_at: list[int] = field(default_factory=list)
+    # The control step from which a pushed episode shows the way back (ArmPush.recovering_from
+    # within its phase); None without a push or when its phase never began.
+    push_recovering_from: int | None = None
 
     def since(self, step: int) -> Episode:
         """The episode from control step `step` on, as if it had been recorded from there."""
@@ -496,6 +532,11 @@ class Episode:
             commanded=self.commanded[step:],
             object_poses={k: v[step:] for k, v in self.object_poses.items()},
             missed_grasps_at=[at - step for at in self.missed_grasps_at if at >= step],
+            push_recovering_from=(
+                None
+                if self.push_recovering_from is None or self.push_recovering_from < step
+                else self.push_recovering_from - step
+            ),
         )
 
     def actions_ahead(self, frames: int = ACTION_LOOKAHEAD_FRAMES) -> np.ndarray:
@@ -568,6 +609,11 @@ def run_episode(
         targets = action
     outcome = task.evaluate(cell)
     cell.close()
+    push_recovering_from = (
+        None
+        if push is None or expert.push_phase_from is None
+        else expert.push_phase_from + push.recovering_from
+    )
     return Episode(
         task_name,
         seed,
@@ -578,4 +624,5 @@ def run_episode(
         np.asarray(commanded).reshape(-1, JOINT_DIM),
         {object_id: np.asarray(values) for object_id, values in poses.items()},
         list(expert.missed_grasps_at),
+        push_recovering_from,
     )

@@ -71,9 +71,11 @@ class BundleOptions:
     first_seed: int = 0
     # More demonstrations of `record_demos`'s other kinds, on seeds from first_seed +
     # EXTRA_DEMO_SEED_OFFSETS[kind]; in-process recording only: each from a missed first grasp
-    # on ("recovery"), each from a push of the arm off the expert's path on ("pushed").
+    # on ("recovery"), each from a push of the arm off the expert's path on, on its way to the
+    # toy ("pushed") or carrying it to the bowl ("carry-pushed").
     recovery_demos: int = 0
     pushed_demos: int = 0
+    carry_pushed_demos: int = 0
     # The expert's grasp in every demonstration (`cordvip-sim grasp-search`'s); None keeps the
     # task's own. In-process recording only.
     grasp: Grasp | None = None
@@ -109,7 +111,11 @@ class BundleOptions:
 
     def extra_demos(self) -> dict[str, int]:
         """How many demonstrations of each kind besides the nominal ones (demos.DEMO_KINDS)."""
-        return {"recovery": self.recovery_demos, "pushed": self.pushed_demos}
+        return {
+            "recovery": self.recovery_demos,
+            "pushed": self.pushed_demos,
+            "carry-pushed": self.carry_pushed_demos,
+        }
 
     def to_dict(self) -> dict[str, Any]:
         values = dataclasses.asdict(self)
@@ -310,8 +316,9 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
             more = record_demos(
                 options.task, count, first_seed, log=log, kind=kind, grasp=options.grasp
             )
-            extra_seeds[f"{kind}_seeds"] = more.seeds
-            extra_seeds[f"{kind}_skipped_seeds"] = more.skipped_seeds
+            key = kind.replace("-", "_")
+            extra_seeds[f"{key}_seeds"] = more.seeds
+            extra_seeds[f"{key}_skipped_seeds"] = more.skipped_seeds
             demos.episodes.extend(more.episodes)
         recorded(nominal_seeds, demos.skipped_seeds, **extra_seeds)
         log(f"== build {data} with the point-cloud service ({shown_path(binary)})")
