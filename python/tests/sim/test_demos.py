@@ -21,6 +21,8 @@ from cordvip.sim.demos import (
     CARRY_PUSH_OFFSET_M,
     CARRY_PUSH_START_STEPS,
     CARRY_PUSHED_SEED_OFFSET,
+    OFFSET_HOLD_AIM_ERROR_M,
+    OFFSET_HOLD_SEED_OFFSET,
     PUSH_OFFSET_M,
     PUSH_START_STEPS,
     PUSHED_SEED_OFFSET,
@@ -34,12 +36,12 @@ from cordvip.sim.demos import (
     arm_push,
     build_dataset,
     find_cordvip_binary,
+    first_aim_error,
     interaction_clouds,
     record_demos,
-    recovery_aim_error,
     register_objects,
 )
-from cordvip.sim.expert import TOY_GRASP, ArmInverseKinematics
+from cordvip.sim.expert import TOY_GRASP, ArmInverseKinematics, run_episode
 from cordvip.sim.objects import ASSETS_DIR
 from cordvip.sim.tasks import TASKS
 from cordvip.train.dataset.zarr_store import KNOWN_KEYS, read_dataset
@@ -184,7 +186,7 @@ def test_a_refused_request_names_the_problem_and_the_service_stops(demos, cordvi
 def test_a_recovery_demo_starts_at_the_missed_grasp():
     recovery = record_demos("pickplace", 1, first_seed=RECOVERY_SEED_OFFSET, kind="recovery")
     [episode] = recovery.episodes
-    aim_error_m = recovery_aim_error(episode.seed)
+    aim_error_m = first_aim_error(episode.seed)
     assert aim_error_m[2] == 0.0
     assert RECOVERY_AIM_ERROR_M[0] <= np.linalg.norm(aim_error_m) <= RECOVERY_AIM_ERROR_M[1]
     assert episode.success, episode.measures
@@ -238,11 +240,38 @@ def test_a_carry_pushed_demo_starts_with_the_toy_in_the_hand_pushed_off_the_way(
     assert pushed.seeds == [CARRY_PUSHED_SEED_OFFSET + len(pushed.skipped_seeds)]
 
 
+def test_an_offset_hold_demo_is_the_carry_of_a_toy_a_grasp_aimed_off_holds():
+    held = record_demos("pickplace", 1, first_seed=OFFSET_HOLD_SEED_OFFSET, kind="offset-hold")
+    [episode] = held.episodes
+    aim_error_m = first_aim_error(episode.seed, "offset-hold")
+    assert aim_error_m[2] == 0.0
+    assert OFFSET_HOLD_AIM_ERROR_M[0] <= np.linalg.norm(aim_error_m) <= OFFSET_HOLD_AIM_ERROR_M[1]
+    # The whole episode of that seed with that aim: its first grasp held, and what is kept is
+    # the part from the carry on.
+    whole = run_episode("pickplace", episode.seed, aim_error_m=aim_error_m)
+    assert whole.success
+    assert not whole.missed_grasps_at
+    assert episode.carry_from == 0
+    assert episode.steps == whole.steps - whole.carry_from
+    np.testing.assert_array_equal(episode.joint_state, whole.joint_state[whole.carry_from :])
+    # It starts with the toy lifted in the closed hand, held otherwise than the expert's own
+    # grasp holds it on that seed.
+    toy_height_m = episode.object_poses["toy"][:, 2]
+    assert toy_height_m[0] > toy_height_m[-1] + 0.05
+    assert episode.joint_state[0][1] > 1.0
+    nominal = run_episode("pickplace", episode.seed)
+    arm_off_rad = episode.joint_state[0, 16:] - nominal.joint_state[nominal.carry_from, 16:]
+    assert np.abs(arm_off_rad).max() > 1e-3
+    assert held.seeds == [OFFSET_HOLD_SEED_OFFSET + len(held.skipped_seeds)]
+
+
 def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_path, capsys):
     with pytest.raises(DemoError, match="grasps again after a miss"):
         record_demos("flipcup", 1, kind="recovery")
     with pytest.raises(DemoError, match="flipcup: carry-pushed demonstrations need an expert"):
         record_demos("flipcup", 1, kind="carry-pushed")
+    with pytest.raises(DemoError, match="flipcup: offset-hold demonstrations need an expert"):
+        record_demos("flipcup", 1, kind="offset-hold")
     run = ["make-bundle", "--demos", "1", "--out", str(tmp_path / "run")]
     assert main([*run, "--recovery-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
     assert "--recovery-demos needs --record-via in-process" in capsys.readouterr().err
@@ -256,6 +285,8 @@ def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_pa
     assert "--carry-pushed-demos needs --record-via in-process" in capsys.readouterr().err
     assert main([*run, "--carry-pushed-demos", "-1"]) == EXIT_USAGE
     assert "--carry-pushed-demos must not be negative, got -1" in capsys.readouterr().err
+    assert main([*run, "--offset-hold-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
+    assert "--offset-hold-demos needs --record-via in-process" in capsys.readouterr().err
     assert (
         main([*run, "--grasp", str(toy_grasp_file(tmp_path)), "--record-via", "edge"]) == EXIT_USAGE
     )
@@ -293,7 +324,8 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
             "--attention-ff-dim", "64", "--contact-head-hidden", "64",
             "--coordination-head-hidden", "32", "--down-dims", "16,32"]  # fmt: skip
     argv = ["make-bundle", "--task", "pickplace", "--demos", "1", "--recovery-demos", "1",
-            "--pushed-demos", "1", "--carry-pushed-demos", "1", "--action-lookahead-frames", "1",
+            "--pushed-demos", "1", "--carry-pushed-demos", "1", "--offset-hold-demos", "1",
+            "--action-lookahead-frames", "1",
             "--grasp", str(toy_grasp_file(tmp_path)),
             "--out", str(out), "--steps", "2", "--batch-size", "8", "--train-batch-size", "4",
             "--freeze-frame-encoder", "--cordvip", str(cordvip_binary), "--no-progress",
@@ -315,11 +347,14 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
     assert pushed_seed >= PUSHED_SEED_OFFSET
     [carry_pushed_seed] = recorded["carry_pushed_seeds"]
     assert carry_pushed_seed >= CARRY_PUSHED_SEED_OFFSET
+    [offset_hold_seed] = recorded["offset_hold_seeds"]
+    assert offset_hold_seed >= OFFSET_HOLD_SEED_OFFSET
     assert record["stages"]["dataset"]["seeds"] == [
         0,
         recovery_seed,
         pushed_seed,
         carry_pushed_seed,
+        offset_hold_seed,
     ]
     assert record["stages"]["dataset"]["action_lookahead_frames"] == 1
     # Each action is the state one frame on, within each episode (its last frame: its own).

@@ -203,6 +203,8 @@ def test_a_hand_pushed_while_carrying_is_back_over_the_bowl_before_it_lets_go(de
     assert pushed.success, pushed.measures
     assert demo.push_recovering_from is None
     carry_from = pushed.push_recovering_from - CARRY_PUSH.recovering_from
+    # The push's phase began where the hand set off for the bowl, as it does unpushed.
+    assert pushed.carry_from == demo.carry_from == carry_from
     # Until the carry the episode is the expert's own: the grasp, the lift.
     np.testing.assert_allclose(pushed.commanded[:carry_from], demo.commanded[:carry_from])
     assert pushed.object_poses["toy"][carry_from, 2] > demo.object_poses["toy"][0, 2] + HELD_RISE_M
@@ -235,7 +237,10 @@ def test_a_hand_pushed_while_carrying_is_back_over_the_bowl_before_it_lets_go(de
     )
     # Cut at the way back, the episode says where it starts.
     assert pushed.since(carry_from).push_recovering_from == CARRY_PUSH.recovering_from
-    assert pushed.since(pushed.steps - 1).push_recovering_from is None
+    assert pushed.since(carry_from).carry_from == 0
+    cut = pushed.since(pushed.steps - 1)
+    assert cut.push_recovering_from is None
+    assert cut.carry_from is None
 
 
 def test_only_pickplace_pushes_the_hand_while_carrying(ik):

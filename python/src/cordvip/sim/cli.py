@@ -39,6 +39,8 @@ from cordvip.sim.demos import (
     CARRY_PUSH_START_STEPS,
     CARRY_PUSHED_SEED_OFFSET,
     DEFAULT_STATIC_OBJECT_POINTS,
+    OFFSET_HOLD_AIM_ERROR_M,
+    OFFSET_HOLD_SEED_OFFSET,
     PUSH_OFFSET_M,
     PUSH_START_STEPS,
     PUSHED_SEED_OFFSET,
@@ -378,6 +380,15 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
         f" from step {CARRY_PUSH_START_STEPS[0]}-{CARRY_PUSH_START_STEPS[1]} of the carry), as"
         " the expert brings the toy back over the bowl before letting go, on seeds from the"
         f" first seed + {CARRY_PUSHED_SEED_OFFSET} (default 0)",
+    )
+    bundle.add_argument(
+        "--offset-hold-demos",
+        type=int,
+        default=0,
+        help="also this many PickPlace demonstrations of the carry to the bowl with the toy held"
+        f" off-centre: the first grasp aimed {OFFSET_HOLD_AIM_ERROR_M[0]:g}-"
+        f"{OFFSET_HOLD_AIM_ERROR_M[1]:g} m off and held, kept from the carry on, on seeds from"
+        f" the first seed + {OFFSET_HOLD_SEED_OFFSET} (default 0)",
     )
     bundle.add_argument(
         "--grasp",
@@ -759,6 +770,7 @@ def make_bundle(args: argparse.Namespace, argv: list[str]) -> int:
         recovery_demos=args.recovery_demos,
         pushed_demos=args.pushed_demos,
         carry_pushed_demos=args.carry_pushed_demos,
+        offset_hold_demos=args.offset_hold_demos,
         grasp=args.grasp,
         action_lookahead_frames=args.action_lookahead_frames,
         record_via=args.record_via,

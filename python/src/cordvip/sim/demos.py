@@ -63,17 +63,34 @@ POINTCLOUD_SERVICE_NAME = "cordvip.v1.PointCloudService"
 RECORD_VIA = ("in-process", "edge")
 # What demonstrations `record_demos` records: the expert's own episodes; episodes from a
 # missed first grasp on ("recovery"); episodes from a push of the arm on ("pushed", ArmPush),
-# on its way to the toy, or on its way to the bowl with the toy in the hand ("carry-pushed").
-DEMO_KINDS = ("nominal", "recovery", "pushed", "carry-pushed")
+# on its way to the toy, or on its way to the bowl with the toy in the hand ("carry-pushed");
+# the carry of a toy that a grasp aimed off holds off-centre ("offset-hold").
+DEMO_KINDS = ("nominal", "recovery", "pushed", "carry-pushed", "offset-hold")
 # The push phase (ArmPush) of each pushed kind.
 PUSH_KINDS = {"pushed": "approach", "carry-pushed": "carry"}
+# The kinds only some experts can play: the tasks, and what the kind needs of the expert.
+CARRY_NEED = ("an expert that carries an object to a place", ("pickplace",))
+KIND_NEEDS = {
+    "recovery": ("an expert that grasps again after a miss", ("pickplace",)),
+    "carry-pushed": CARRY_NEED,
+    "offset-hold": CARRY_NEED,
+}
 # Recovery demonstrations: how far off the first grasp aims, m, a length range that
 # PickPlace's grasp mostly misses by (BENCHMARKS.md: it takes 1 cm in most directions, 2 cm in
-# some); the tasks whose expert grasps again; and the random stream beside a seed's placement
-# that draws the aim error.
+# some), and the random stream beside a seed's placement that draws the aim error.
 RECOVERY_AIM_ERROR_M = (0.015, 0.035)
-RECOVERY_TASKS = ("pickplace",)
 RECOVERY_RNG_STREAM = 1
+# Offset-hold demonstrations: how far off the first grasp aims, m, where the searched grasp
+# still holds about half the time, so that the toy sits in the hand up to ~5 cm from where the
+# expert's own grasp holds it, as a closed-loop policy's grasp held it when it let go beside
+# the bowl (BENCHMARKS.md); and its random stream.
+OFFSET_HOLD_AIM_ERROR_M = (0.01, 0.03)
+OFFSET_HOLD_RNG_STREAM = 4
+# The aim error's lengths and random stream of each kind whose first grasp aims off.
+AIMED_OFF_KINDS = {
+    "recovery": (RECOVERY_AIM_ERROR_M, RECOVERY_RNG_STREAM),
+    "offset-hold": (OFFSET_HOLD_AIM_ERROR_M, OFFSET_HOLD_RNG_STREAM),
+}
 # Pushed demonstrations: how far the arm is pushed, m, horizontally, the range by which a
 # closed-loop policy's grasps were measured off the toy (1.2-6.0 cm, BENCHMARKS.md); the
 # control steps a push may start at, so that it lands while the hand travels to the hover or
@@ -84,21 +101,22 @@ PUSH_RNG_STREAM = 2
 # Carry-pushed demonstrations: pushes of up to 8 cm, about the 3-8 cm by which closed-loop
 # policies let go of the toy outside the bowl's wall (BENCHMARKS.md), starting within the
 # first steps of the carry (5-10 steps at the travel speed), so that most of the way back is
-# still travel; the tasks whose script carries an object to a place; their random stream.
+# still travel; and their random stream.
 CARRY_PUSH_OFFSET_M = (0.02, 0.08)
 CARRY_PUSH_START_STEPS = (0, 3)
-CARRY_PUSH_TASKS = ("pickplace",)
 CARRY_PUSH_RNG_STREAM = 3
-# make-bundle plays recovery and pushed demonstrations on seeds from its first seed + these,
+# make-bundle plays the other kinds' demonstrations on seeds from its first seed + these,
 # clear of the demonstrations' own, of each other's and of the evaluations' (BENCHMARKS.md's
 # start at 100).
 RECOVERY_SEED_OFFSET = 10_000
 PUSHED_SEED_OFFSET = 20_000
 CARRY_PUSHED_SEED_OFFSET = 30_000
+OFFSET_HOLD_SEED_OFFSET = 40_000
 EXTRA_DEMO_SEED_OFFSETS = {
     "recovery": RECOVERY_SEED_OFFSET,
     "pushed": PUSHED_SEED_OFFSET,
     "carry-pushed": CARRY_PUSHED_SEED_OFFSET,
+    "offset-hold": OFFSET_HOLD_SEED_OFFSET,
 }
 
 # The authors' static object in two-object tasks (their evaluation script): 200 points.
@@ -163,12 +181,13 @@ class RecordedDemos:
         return [episode.seed for episode in self.episodes]
 
 
-def recovery_aim_error(seed: int) -> np.ndarray:
-    """The first grasp's aim error of a recovery demonstration: horizontal, its direction and
-    length (within RECOVERY_AIM_ERROR_M) drawn from the seed."""
-    rng = np.random.default_rng([seed, RECOVERY_RNG_STREAM])
+def first_aim_error(seed: int, kind: str = "recovery") -> np.ndarray:
+    """The first grasp's aim error of a recovery or offset-hold demonstration: horizontal, its
+    direction and length (within the kind's AIMED_OFF_KINDS range) drawn from the seed."""
+    lengths_m, stream = AIMED_OFF_KINDS[kind]
+    rng = np.random.default_rng([seed, stream])
     direction_rad = rng.uniform(0.0, 2.0 * np.pi)
-    length_m = rng.uniform(*RECOVERY_AIM_ERROR_M)
+    length_m = rng.uniform(*lengths_m)
     return length_m * np.array([np.cos(direction_rad), np.sin(direction_rad), 0.0])
 
 
@@ -197,10 +216,11 @@ def record_demos(
 ) -> RecordedDemos:
     """`count` successful expert episodes of `kind` from seeds `first_seed`, `first_seed + 1`, ...
 
-    Failed episodes are skipped; more than `max_seeds` (default 2 x count, 6 x for recovery
-    demonstrations) seeds tried is an error, so a broken expert cannot loop for ever.
+    Failed episodes are skipped; more than `max_seeds` (default 2 x count, 6 x for the kinds
+    whose first grasp aims off) seeds tried is an error, so a broken expert cannot loop for
+    ever.
 
-    - "recovery": each episode's first grasp aims off by `recovery_aim_error(seed)` and the
+    - "recovery": each episode's first grasp aims off by `first_aim_error(seed)` and the
       episode is kept from the step at which the expert finds its hand empty, so that the
       policy learns to grasp again without learning to aim off; episodes whose first grasp
       held anyway are skipped too. Only PickPlace's expert retries a grasp.
@@ -209,6 +229,11 @@ def record_demos(
       the policy sees the way back from a state off the path without seeing the push.
     - "carry-pushed": the same with `arm_push(seed, "carry")`, while the hand carries the toy
       to the bowl; the expert lets go only once the hand is back over it. PickPlace only.
+    - "offset-hold": the first grasp aims off by `first_aim_error(seed, "offset-hold")`; when
+      it holds, the episode is kept from the step the hand sets off for the bowl, so that the
+      policy sees the toy carried off-centre in the hand and let go over the bowl (the expert
+      aims the toy, not the hand) without seeing the aimed-off grasp; episodes whose first
+      grasp missed are skipped. PickPlace only.
 
     `grasp` replaces the task's own grasp in every episode (ScriptedExpert).
     """
@@ -218,18 +243,11 @@ def record_demos(
         raise DemoError(f"the number of demonstrations must be positive, got {count}")
     if kind not in DEMO_KINDS:
         raise DemoError(f"demonstration kind {kind!r} is not one of {', '.join(DEMO_KINDS)}")
-    recovery = kind == "recovery"
-    if recovery and task_name not in RECOVERY_TASKS:
-        raise DemoError(
-            f"{task_name}: recovery demonstrations need an expert that grasps again after a"
-            f" miss ({', '.join(RECOVERY_TASKS)})"
-        )
-    if kind == "carry-pushed" and task_name not in CARRY_PUSH_TASKS:
-        raise DemoError(
-            f"{task_name}: carry-pushed demonstrations need an expert that carries an object"
-            f" to a place ({', '.join(CARRY_PUSH_TASKS)})"
-        )
-    max_seeds = (6 if recovery else 2) * count if max_seeds is None else max_seeds
+    needs, tasks = KIND_NEEDS.get(kind, ("", tuple(TASKS)))
+    if task_name not in tasks:
+        raise DemoError(f"{task_name}: {kind} demonstrations need {needs} ({', '.join(tasks)})")
+    aimed_off = kind in AIMED_OFF_KINDS
+    max_seeds = (6 if aimed_off else 2) * count if max_seeds is None else max_seeds
     label = "demo" if kind == "nominal" else f"{kind} demo"
     ik = ArmInverseKinematics()
     demos = RecordedDemos(task_name, [])
@@ -241,38 +259,52 @@ def record_demos(
                 f" in {max_seeds} seeds from {first_seed}"
             )
         started = time.perf_counter()
-        aim_error_m = recovery_aim_error(seed) if recovery else None
+        aim_error_m = first_aim_error(seed, kind) if aimed_off else None
         phase = PUSH_KINDS.get(kind)
         push = None if phase is None else arm_push(seed, phase)
         episode = run_episode(task_name, seed, ik, aim_error_m=aim_error_m, push=push, grasp=grasp)
-        # A success has carried the toy, so its push has happened, whatever the phase.
-        kept = episode.success and (not recovery or bool(episode.missed_grasps_at))
-        if not episode.success:
-            verdict = "FAILED, skipped"
-        elif not kept:
-            verdict = "first grasp held, skipped"
-        elif recovery:
-            verdict = f"kept from step {episode.missed_grasps_at[0]} (the missed grasp)"
-            episode = episode.since(episode.missed_grasps_at[0])
-        elif episode.push_recovering_from is not None:
-            verdict = (
-                f"kept from step {episode.push_recovering_from} (pushed"
-                f" {100 * np.linalg.norm(push.offset_m):.1f} cm from step {push.start_step}"
-                f" of the {push.phase})"
-            )
-            episode = episode.since(episode.push_recovering_from)
-        else:
-            verdict = "kept"
+        kept, verdict = _kept_part(kind, episode, aim_error_m, push)
         log(
-            f"{label} {len(demos.episodes) + kept}/{count}: {task_name} seed {seed},"
-            f" {episode.steps} steps, {verdict} ({time.perf_counter() - started:.1f} s)"
+            f"{label} {len(demos.episodes) + (kept is not None)}/{count}: {task_name} seed {seed},"
+            f" {(kept or episode).steps} steps, {verdict} ({time.perf_counter() - started:.1f} s)"
         )
-        if kept:
-            demos.episodes.append(episode)
+        if kept is not None:
+            demos.episodes.append(kept)
         else:
             demos.skipped_seeds.append(seed)
         seed += 1
     return demos
+
+
+def _kept_part(
+    kind: str, episode: Episode, aim_error_m: np.ndarray | None, push: ArmPush | None
+) -> tuple[Episode | None, str]:
+    """The part of an episode of `kind` that `record_demos` keeps (None: skipped), and why."""
+    first_held = not episode.missed_grasps_at
+    if not episode.success:
+        return None, "FAILED, skipped"
+    if kind == "recovery":
+        if first_held:
+            return None, "first grasp held, skipped"
+        return (
+            episode.since(episode.missed_grasps_at[0]),
+            f"kept from step {episode.missed_grasps_at[0]} (the missed grasp)",
+        )
+    # A success has carried the toy, so its carry has begun and its push has happened.
+    if kind == "offset-hold" and episode.carry_from is not None and aim_error_m is not None:
+        if not first_held:
+            return None, "first grasp missed, skipped"
+        return episode.since(episode.carry_from), (
+            f"kept from step {episode.carry_from} (the carry; the grasp aimed"
+            f" {100 * np.linalg.norm(aim_error_m):.1f} cm off held)"
+        )
+    if push is not None and episode.push_recovering_from is not None:
+        return episode.since(episode.push_recovering_from), (
+            f"kept from step {episode.push_recovering_from} (pushed"
+            f" {100 * np.linalg.norm(push.offset_m):.1f} cm from step {push.start_step}"
+            f" of the {push.phase})"
+        )
+    return episode, "kept"
 
 
 # ---- the point-cloud service as a child process -------------------------------------------

@@ -278,8 +278,9 @@ class ScriptedExpert:
     frame) from where it is, the way a pose estimate that far off would show it; later grasps
     see the true poses. FlipCup's script makes one grasp. With `push` the arm's targets are
     pushed off the script's path and brought back (ArmPush); `push_phase_from` is the control
-    step its phase began at, None while it has not. `grasp` replaces the task's own
-    (TOY_GRASP, CUP_GRASP), for a search over grasps.
+    step its phase began at, None while it has not. `carry_from` is the control step at which
+    PickPlace's hand, holding the toy, set off for the bowl (None before). `grasp` replaces the
+    task's own (TOY_GRASP, CUP_GRASP), for a search over grasps.
     """
 
     def __init__(
@@ -310,6 +311,7 @@ class ScriptedExpert:
         )
         self._attempt = 0
         self._steps = 0
+        self.carry_from: int | None = None
         self.missed_grasps_at: list[int] = []
         self._script: Iterator[Waypoint] | None = None
         self._progress: _Progress | None = None
@@ -426,6 +428,7 @@ class ScriptedExpert:
         toy_from_grasp_point = self._pose(TOY.object_id)[:3, 3] - self._now.waypoint.grasp_point_m
         bowl = self._pose(BOWL.object_id)
         over_bowl = bowl[:3, 3] + UP * (BOWL_HEIGHT_M + DROP_ABOVE_RIM_M) - toy_from_grasp_point
+        self.carry_from = self._steps
         if self._push is not None and self._push.phase == "carry":
             self.push_phase_from = self._steps
         yield from self.move(over_bowl)
@@ -520,6 +523,9 @@ class Episode:
     # The control step from which a pushed episode shows the way back (ArmPush.recovering_from
     # within its phase); None without a push or when its phase never began.
     push_recovering_from: int | None = None
+    # The control step at which PickPlace's hand set off for the bowl with the toy; None when
+    # it never did (and for FlipCup).
+    carry_from: int | None = None
 
     def since(self, step: int) -> Episode:
         """The episode from control step `step` on, as if it had been recorded from there."""
@@ -532,11 +538,8 @@ class Episode:
             commanded=self.commanded[step:],
             object_poses={k: v[step:] for k, v in self.object_poses.items()},
             missed_grasps_at=[at - step for at in self.missed_grasps_at if at >= step],
-            push_recovering_from=(
-                None
-                if self.push_recovering_from is None or self.push_recovering_from < step
-                else self.push_recovering_from - step
-            ),
+            push_recovering_from=_since(self.push_recovering_from, step),
+            carry_from=_since(self.carry_from, step),
         )
 
     def actions_ahead(self, frames: int = ACTION_LOOKAHEAD_FRAMES) -> np.ndarray:
@@ -544,6 +547,11 @@ class Episode:
         by default the authors' action (ACTION_LOOKAHEAD_FRAMES)."""
         ahead = np.minimum(np.arange(self.steps) + frames, self.steps - 1)
         return self.joint_state[ahead]
+
+
+def _since(at: int | None, step: int) -> int | None:
+    """A control step `at` counted from `step`; None when it is not in the steps from there."""
+    return None if at is None or at < step else at - step
 
 
 def observe(cell: Cell) -> Observation:
@@ -625,4 +633,5 @@ def run_episode(
         {object_id: np.asarray(values) for object_id, values in poses.items()},
         list(expert.missed_grasps_at),
         push_recovering_from,
+        expert.carry_from,
     )

@@ -72,10 +72,12 @@ class BundleOptions:
     # More demonstrations of `record_demos`'s other kinds, on seeds from first_seed +
     # EXTRA_DEMO_SEED_OFFSETS[kind]; in-process recording only: each from a missed first grasp
     # on ("recovery"), each from a push of the arm off the expert's path on, on its way to the
-    # toy ("pushed") or carrying it to the bowl ("carry-pushed").
+    # toy ("pushed") or carrying it to the bowl ("carry-pushed"), each the carry of a toy held
+    # off-centre by a grasp aimed off ("offset-hold").
     recovery_demos: int = 0
     pushed_demos: int = 0
     carry_pushed_demos: int = 0
+    offset_hold_demos: int = 0
     # The expert's grasp in every demonstration (`cordvip-sim grasp-search`'s); None keeps the
     # task's own. In-process recording only.
     grasp: Grasp | None = None
@@ -115,6 +117,7 @@ class BundleOptions:
             "recovery": self.recovery_demos,
             "pushed": self.pushed_demos,
             "carry-pushed": self.carry_pushed_demos,
+            "offset-hold": self.offset_hold_demos,
         }
 
     def to_dict(self) -> dict[str, Any]:
