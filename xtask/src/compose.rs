@@ -62,9 +62,12 @@ const EDGE_LIMIT: Duration = Duration::from_secs(5 * 60);
 /// that a policy replica dies in its middle.
 const EDGE_MAX_STEPS: u32 = 60;
 const POLICY_REPLICAS: usize = 2;
-/// How long into the episode one policy replica is killed: 15 of its
-/// 60 steps, once the first steps have warmed both replicas.
-const KILL_POLICY_AFTER: Duration = Duration::from_secs(3);
+/// How long into the episode one policy replica is killed: about 7 steps,
+/// once the first steps have warmed both replicas. The shipped bundle does
+/// PickPlace in 33-45 steps, and on a loaded machine the `docker` calls
+/// that find and kill the replica take seconds of their own (3 s here let a
+/// 35-step episode end first beside a training run).
+const KILL_POLICY_AFTER: Duration = Duration::from_millis(1500);
 /// Observations that must be answered in the episode a policy replica dies
 /// in: half of its steps. Late answers and observations the gateway shed
 /// (the session queue fills while the step on the dying replica waits for
