@@ -54,8 +54,9 @@ class Grasp:
 # nearer the finger roots and the fingers curled further (an earlier candidate of the search).
 # `cordvip-sim grasp-search` found a toy grasp that holds more often shown the toy off its
 # aim (assets/grasps/toy-searched.json). A policy trained on its demonstrations alone did worse
-# closed loop; with pushed demonstrations it makes the shipped bundle (`make-bundle --grasp`,
-# assets/bundles/README.md). TOY_GRASP stays the default: the expert's tests and seeds rest on it.
+# closed loop; with pushed, carry-pushed and offset-hold demonstrations it makes the shipped
+# bundle (`make-bundle --grasp`, assets/bundles/README.md). TOY_GRASP stays the default: the
+# expert's tests and seeds rest on it.
 TOY_GRASP = Grasp(
     np.array([0.045, -0.038, -0.055]),
     np.array([0.0, 1.4, 0.8, 0.4, 0.0, 1.4, 0.8, 0.4, 0.0, 1.4, 0.8, 0.4, 1.8, 0.0, 1.0, 0.0]),
