@@ -21,6 +21,7 @@ from cordvip.sim.demos import (
     CARRY_PUSH_OFFSET_M,
     CARRY_PUSH_START_STEPS,
     CARRY_PUSHED_SEED_OFFSET,
+    EXTRA_DEMO_SEED_OFFSETS,
     OFFSET_HOLD_AIM_ERROR_M,
     OFFSET_HOLD_SEED_OFFSET,
     PUSH_OFFSET_M,
@@ -265,7 +266,7 @@ def test_an_offset_hold_demo_is_the_carry_of_a_toy_a_grasp_aimed_off_holds():
     assert held.seeds == [OFFSET_HOLD_SEED_OFFSET + len(held.skipped_seeds)]
 
 
-def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_path, capsys):
+def test_demo_kinds_are_refused_where_they_cannot_be_recorded(tmp_path, capsys):
     with pytest.raises(DemoError, match="grasps again after a miss"):
         record_demos("flipcup", 1, kind="recovery")
     with pytest.raises(DemoError, match="flipcup: carry-pushed demonstrations need an expert"):
@@ -273,20 +274,12 @@ def test_recovery_demos_are_refused_where_the_expert_does_not_grasp_again(tmp_pa
     with pytest.raises(DemoError, match="flipcup: offset-hold demonstrations need an expert"):
         record_demos("flipcup", 1, kind="offset-hold")
     run = ["make-bundle", "--demos", "1", "--out", str(tmp_path / "run")]
-    assert main([*run, "--recovery-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
-    assert "--recovery-demos needs --record-via in-process" in capsys.readouterr().err
-    assert main([*run, "--recovery-demos", "-1"]) == EXIT_USAGE
-    assert "--recovery-demos must not be negative" in capsys.readouterr().err
-    assert main([*run, "--pushed-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
-    assert "--pushed-demos needs --record-via in-process" in capsys.readouterr().err
-    assert main([*run, "--pushed-demos", "-2"]) == EXIT_USAGE
-    assert "--pushed-demos must not be negative, got -2" in capsys.readouterr().err
-    assert main([*run, "--carry-pushed-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
-    assert "--carry-pushed-demos needs --record-via in-process" in capsys.readouterr().err
-    assert main([*run, "--carry-pushed-demos", "-1"]) == EXIT_USAGE
-    assert "--carry-pushed-demos must not be negative, got -1" in capsys.readouterr().err
-    assert main([*run, "--offset-hold-demos", "1", "--record-via", "edge"]) == EXIT_USAGE
-    assert "--offset-hold-demos needs --record-via in-process" in capsys.readouterr().err
+    for kind in EXTRA_DEMO_SEED_OFFSETS:  # every kind make-bundle records besides the nominal
+        flag = f"--{kind}-demos"
+        assert main([*run, flag, "1", "--record-via", "edge"]) == EXIT_USAGE
+        assert f"{flag} needs --record-via in-process" in capsys.readouterr().err
+        assert main([*run, flag, "-2"]) == EXIT_USAGE
+        assert f"{flag} must not be negative, got -2" in capsys.readouterr().err
     assert (
         main([*run, "--grasp", str(toy_grasp_file(tmp_path)), "--record-via", "edge"]) == EXIT_USAGE
     )
