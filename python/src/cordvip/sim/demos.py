@@ -81,9 +81,9 @@ KIND_NEEDS = {
 RECOVERY_AIM_ERROR_M = (0.015, 0.035)
 RECOVERY_RNG_STREAM = 1
 # Offset-hold demonstrations: how far off the first grasp aims, m, where the searched grasp
-# still holds about half the time, so that the toy sits in the hand up to ~5 cm from where the
-# expert's own grasp holds it, as a closed-loop policy's grasp held it when it let go beside
-# the bowl (BENCHMARKS.md); and its random stream.
+# still holds about half the time, so that the toy sits in the hand off where the expert's own
+# grasp holds it (0.1-2.5 cm), toward the 4-7 cm off at which a closed-loop policy's grasp
+# held it when it let go beside the bowl (BENCHMARKS.md); and its random stream.
 OFFSET_HOLD_AIM_ERROR_M = (0.01, 0.03)
 OFFSET_HOLD_RNG_STREAM = 4
 # The aim error's lengths and random stream of each kind whose first grasp aims off.
