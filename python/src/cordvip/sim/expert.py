@@ -307,15 +307,25 @@ class ScriptedExpert:
         self._first_aim_error_m = first_aim_error_m
         self._grasp_attempts = grasp_attempts
         self._push = push
-        self.push_phase_from: int | None = (
-            0 if push is not None and push.phase == "approach" else None
-        )
         self._attempt = 0
         self._steps = 0
         self.carry_from: int | None = None
         self.missed_grasps_at: list[int] = []
         self._script: Iterator[Waypoint] | None = None
         self._progress: _Progress | None = None
+
+    @property
+    def push_phase_from(self) -> int | None:
+        """The control step the push's phase began at: 0, or where the carry began."""
+        if self._push is None:
+            return None
+        return 0 if self._push.phase == "approach" else self.carry_from
+
+    @property
+    def push_recovering_from(self) -> int | None:
+        """The control step from which the push's way back is in the observation."""
+        start = self.push_phase_from
+        return None if start is None or self._push is None else start + self._push.recovering_from
 
     def act(self, observation: Observation) -> np.ndarray | None:
         if self._progress is None:
@@ -430,8 +440,6 @@ class ScriptedExpert:
         bowl = self._pose(BOWL.object_id)
         over_bowl = bowl[:3, 3] + UP * (BOWL_HEIGHT_M + DROP_ABOVE_RIM_M) - toy_from_grasp_point
         self.carry_from = self._steps
-        if self._push is not None and self._push.phase == "carry":
-            self.push_phase_from = self._steps
         yield from self.move(over_bowl)
         # A pushed hand is back over the bowl before it lets go: a demonstration never drops
         # the toy beside it.
@@ -618,11 +626,6 @@ def run_episode(
         targets = action
     outcome = task.evaluate(cell)
     cell.close()
-    push_recovering_from = (
-        None
-        if push is None or expert.push_phase_from is None
-        else expert.push_phase_from + push.recovering_from
-    )
     return Episode(
         task_name,
         seed,
@@ -633,6 +636,6 @@ def run_episode(
         np.asarray(commanded).reshape(-1, JOINT_DIM),
         {object_id: np.asarray(values) for object_id, values in poses.items()},
         list(expert.missed_grasps_at),
-        push_recovering_from,
+        expert.push_recovering_from,
         expert.carry_from,
     )
