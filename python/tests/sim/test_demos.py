@@ -11,6 +11,7 @@ import json
 import numpy as np
 import onnxruntime as ort
 import pytest
+import torch
 import zarr
 
 import cordvip.sim  # noqa: F401 - sets the OpenGL back end before mujoco loads
@@ -373,6 +374,35 @@ def test_make_bundle_goes_from_nothing_to_a_bundle(cordvip_binary, tmp_path, cap
     # A second run into the same folder is refused before any work.
     assert main(argv) == EXIT_USAGE
     assert "not empty" in capsys.readouterr().err
+
+
+def test_make_bundle_warms_up_a_baseline_encoder_before_freezing_it(cordvip_binary, tmp_path):
+    out = tmp_path / "run"
+    argv = ["make-bundle", "--task", "pickplace", "--demos", "2", "--method", "dp3",
+            "--out", str(out), "--points", "256", "--pointnet-dim", "32", "--down-dims", "16,32",
+            "--pretrain-steps", "3", "--train-steps", "2", "--pretrain-batch-size", "8",
+            "--train-batch-size", "4", "--freeze-frame-encoder", "--cordvip", str(cordvip_binary),
+            "--no-progress"]  # fmt: skip
+    assert main(argv) == 0
+    record = json.loads((out / "make-bundle.json").read_text())
+    assert record["status"] == "done"
+    assert "pretrain" not in record["stages"]
+    warmup, train = (record["stages"][s] for s in ("warmup", "train"))
+    assert (warmup["steps"], train["steps"]) == (3, 2)
+    assert (warmup["config"]["train"]["batch_size"], train["config"]["train"]["batch_size"]) == (
+        8,
+        4,
+    )
+    assert not warmup["config"]["train"]["freeze_frame_encoder"]
+    assert train["config"]["train"]["freeze_frame_encoder"]
+    # The policy kept the warm-up's PointNet: the exported weights are the warm-up's.
+    warmed = torch.load(out / "warmup" / "encoder.pt", weights_only=True)
+    trained = torch.load(out / "train" / "checkpoint.pt", weights_only=True)["ema"]["model"]
+    scene = {k: v for k, v in warmed["obs_encoder_state_dict"].items() if "scene_encoder" in k}
+    assert scene
+    for key, value in scene.items():
+        torch.testing.assert_close(trained[f"obs_encoder.{key}"], value, rtol=0, atol=0)
+    assert read_manifest(out / "bundle")["model_id"].startswith("dp3-")
 
 
 def test_make_bundle_refuses_a_point_split_that_leaves_nothing(tmp_path, capsys):

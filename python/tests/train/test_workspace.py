@@ -80,10 +80,34 @@ def test_frozen_frame_encoder_trains_fusion_on_cached_features(
     assert any(moved), "window fusion did not train"
 
 
-def test_a_frozen_frame_encoder_must_be_pretrained(dataset_path, tmp_path, tiny_config):
+def test_a_frozen_frame_encoder_must_be_trained_first(dataset_path, tmp_path, tiny_config):
     config = tiny_config("train", "dp3", freeze_frame_encoder=True)
-    with pytest.raises(ValueError, match=r"frame encoder, but method dp3 has no"):
+    with pytest.raises(ValueError, match=r"method dp3 has no pretraining: pass --pretrained"):
         Workspace(config, dataset_path, tmp_path)
+
+
+def test_a_policy_run_warms_up_the_frame_encoder_another_keeps(dataset_path, tmp_path, tiny_config):
+    warmup = Workspace(tiny_config("train", "dp3", steps=4), dataset_path, tmp_path / "warmup")
+    warmup.run(progress=False)
+    encoder_file = tmp_path / "warmup" / "encoder.pt"
+    payload = torch.load(encoder_file, weights_only=True)
+    assert set(payload) == {"format", "config", "obs_encoder_state_dict"}
+    warmed = warmup.ema.averaged.obs_encoder.frame_encoder_parameters()
+    initial = Workspace(tiny_config("train", "dp3"), dataset_path, tmp_path / "fresh")
+    fresh = initial.model.obs_encoder.frame_encoder_parameters()
+    assert not all(torch.equal(a, b) for a, b in zip(warmed, fresh, strict=True))
+
+    config = tiny_config("train", "dp3", steps=4, freeze_frame_encoder=True)
+    kept = Workspace(config, dataset_path, tmp_path / "kept", encoder_file)
+    assert "scene_point_cloud" not in kept.arrays
+    kept.run(progress=False)
+    after = kept.model.obs_encoder.frame_encoder_parameters()
+    for before, now in zip(warmed, after, strict=True):
+        torch.testing.assert_close(now, before, rtol=0, atol=0)
+
+    # Another method's encoder is refused, as a pretrained one of other sizes is.
+    with pytest.raises(ValueError, match="trained with method dp3, this run is state_dp"):
+        Workspace(tiny_config("train", "state_dp"), dataset_path, tmp_path / "s", encoder_file)
 
 
 def test_resume_continues_exactly(dataset_path, tmp_path, tiny_config):

@@ -463,7 +463,9 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
     optim.add_argument(
         "--freeze-frame-encoder",
         action="store_true",
-        help="policy training keeps the pretrained PointNets (cordvip-train's flag)",
+        help="policy training keeps the pretrained PointNets (cordvip-train's flag); a method"
+        " without pretraining trains them first in a warm-up policy stage of the pretraining's"
+        " steps and batch size",
     )
 
 

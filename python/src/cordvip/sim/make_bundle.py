@@ -55,6 +55,7 @@ from cordvip.train.workspace import CHECKPOINT_FILE, ENCODER_FILE, Workspace
 RECORD_FILE = "make-bundle.json"
 DATA_DIR = "data.zarr"
 PRETRAIN_DIR = "pretrain"
+WARMUP_DIR = "warmup"
 TRAIN_DIR = "train"
 BUNDLE_DIR = "bundle"
 EDGE_LOGS_DIR = "record-logs"
@@ -99,7 +100,9 @@ class BundleOptions:
     pretrain_batch_size: int | None = None
     train_batch_size: int | None = None
     # cordvip-train train --freeze-frame-encoder: the policy stage keeps the pretrained
-    # PointNets and trains on their per-frame features.
+    # PointNets and trains on their per-frame features. A method without pretraining gets a
+    # warm-up policy stage of the pretraining's steps and batch size to train them instead,
+    # so every method's PointNets see the same optimisation before they are frozen.
     freeze_frame_encoder: bool = False
     points: int | None = None
     static_object_points: int = DEFAULT_STATIC_OBJECT_POINTS
@@ -128,12 +131,14 @@ class BundleOptions:
         return values
 
     def namespace(self, data: Path, stage: str) -> argparse.Namespace:
-        """The flags `cordvip-train pretrain|train` would have been given for this stage."""
+        """The flags `cordvip-train pretrain|train` would have been given for this stage
+        (a warm-up is a `train` run with the pretraining's steps and batch size)."""
         values: dict[str, Any] = dict.fromkeys((*MODEL_FLAGS, *TRAIN_FLAGS))
         values.update({k: v for k, v in self.sizes.items() if v is not None})
         values.update({k: v for k, v in self.optimisation.items() if v is not None})
-        values["steps"] = self.pretrain_steps if stage == "pretrain" else self.train_steps
-        batch_size = self.pretrain_batch_size if stage == "pretrain" else self.train_batch_size
+        like_pretraining = stage in ("pretrain", "warmup")
+        values["steps"] = self.pretrain_steps if like_pretraining else self.train_steps
+        batch_size = self.pretrain_batch_size if like_pretraining else self.train_batch_size
         if batch_size is not None:
             values["batch_size"] = batch_size
         return argparse.Namespace(
@@ -143,7 +148,7 @@ class BundleOptions:
             method=self.method,
             points=self.points,
             freeze_encoder=False,
-            freeze_frame_encoder=self.freeze_frame_encoder,
+            freeze_frame_encoder=self.freeze_frame_encoder and stage == "train",
             hand_sampling_mode=self.hand_sampling_mode,
         )
 
@@ -206,7 +211,8 @@ def shown_path(path: Path) -> str:
 def run_stage(
     options: BundleOptions, stage: str, data: Path, out: Path, pretrained: Path | None
 ) -> dict[str, Any]:
-    config = run_config_from_args(options.namespace(data, stage), stage)
+    run_kind = "pretrain" if stage == "pretrain" else "train"
+    config = run_config_from_args(options.namespace(data, stage), run_kind)
     started = time.perf_counter()
     workspace = Workspace(config, data, out, pretrained)
     history = workspace.run(progress=options.progress)
@@ -345,6 +351,11 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         )
         pretrained = out / PRETRAIN_DIR / ENCODER_FILE
         save("pretrained")
+    elif options.freeze_frame_encoder:
+        log(f"== warm up the encoder with the policy loss ({options.method} has no pretraining)")
+        record["stages"]["warmup"] = run_stage(options, "warmup", data, out / WARMUP_DIR, None)
+        pretrained = out / WARMUP_DIR / ENCODER_FILE
+        save("warmed up")
 
     log(f"== train the policy ({options.method})")
     record["stages"]["train"] = run_stage(options, "train", data, out / TRAIN_DIR, pretrained)

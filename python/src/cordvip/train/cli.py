@@ -130,12 +130,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = commands.add_parser("train", help="diffusion policy training")
     add_run_arguments(train)
-    train.add_argument("--pretrained", type=Path, help="encoder.pt of a pretraining run")
+    train.add_argument(
+        "--pretrained",
+        type=Path,
+        help="encoder.pt of a pretraining run (for a method without one: of a policy run)",
+    )
     train.add_argument("--freeze-encoder", action="store_true", help="train the U-Net only")
     train.add_argument(
         "--freeze-frame-encoder",
         action="store_true",
-        help="keep the pretrained PointNets and train window fusion + U-Net on their features,"
+        help="keep the loaded PointNets and train window fusion + U-Net on their features,"
         " computed once per dataset frame (much cheaper per step; the authors fine-tune all)",
     )
 

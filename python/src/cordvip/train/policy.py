@@ -130,7 +130,7 @@ class DiffusionPolicy(nn.Module):
         }
 
     def load_pretrained_encoder(self, payload: dict) -> None:
-        """Load the output of `cordvip-train pretrain` (encoder, and the contact head if any)."""
+        """Load a run's `encoder_payload` (encoder, and the contact head if any)."""
         self.obs_encoder.load_state_dict(payload["obs_encoder_state_dict"])
         if self.contact_head is not None:
             if "contact_head_state_dict" not in payload:
@@ -174,9 +174,15 @@ class PretrainModel(nn.Module):
             losses["hand"] = F.mse_loss(hand, last_state[:, :HAND_JOINTS])
         return losses
 
-    def encoder_payload(self) -> dict:
-        """What `train --pretrained` loads; the coordination heads are dropped like the authors'."""
-        payload = {"obs_encoder_state_dict": self.obs_encoder.state_dict()}
-        if self.contact_head is not None:
-            payload["contact_head_state_dict"] = self.contact_head.state_dict()
-        return payload
+
+def encoder_payload(model: DiffusionPolicy | PretrainModel) -> dict:
+    """What `train --pretrained` loads from a run: its encoder and contact head, if any.
+
+    A pretraining run's coordination heads are dropped like the authors'; a policy run's
+    U-Net too, so a method without pretraining can start a run from the encoder a short
+    policy run trained (make-bundle's warm-up).
+    """
+    payload = {"obs_encoder_state_dict": model.obs_encoder.state_dict()}
+    if model.contact_head is not None:
+        payload["contact_head_state_dict"] = model.contact_head.state_dict()
+    return payload

@@ -3,7 +3,9 @@
 A run writes into its output folder:
 
     checkpoint.pt     resumable: model, EMA, optimizer, LR schedule, step, RNG states, config
-    encoder.pt        (pretraining) the EMA encoder alone, what `train --pretrained` loads
+    encoder.pt        the EMA encoder alone (and contact head), what `train --pretrained` loads:
+                      a pretraining run's, or for a method without pretraining a policy
+                      run's, whose frame encoder a longer run can then keep frozen
     loss_curve.png    training loss per step and validation loss per checkpoint
     losses.json       the same numbers
 
@@ -34,6 +36,7 @@ from cordvip.train.policy import (
     FRAME_FEATURES,
     DiffusionPolicy,
     PretrainModel,
+    encoder_payload,
     observation_keys,
 )
 
@@ -181,12 +184,14 @@ class Workspace:
                 )
             policy.load_pretrained_encoder(load_encoder_payload(pretrained_encoder, model_config))
         elif load and pretrained_encoder is not None:
-            raise ValueError(f"method {model_config.method} does not load a pretrained encoder")
+            # A method without pretraining starts from the encoder a policy run of it trained.
+            policy.load_pretrained_encoder(load_encoder_payload(pretrained_encoder, model_config))
         train = self.config.train
-        if train.freeze_frame_encoder and load and not model_config.is_pretrained:
+        if train.freeze_frame_encoder and load and pretrained_encoder is None:
             raise ValueError(
-                "--freeze-frame-encoder keeps the pretrained frame encoder, but method"
-                f" {model_config.method} has no pretraining"
+                "--freeze-frame-encoder keeps a trained frame encoder, but method"
+                f" {model_config.method} has no pretraining: pass --pretrained RUN/encoder.pt"
+                " of a short policy run of it"
             )
         if train.freeze_encoder:
             policy.obs_encoder.requires_grad_(False)
@@ -262,7 +267,7 @@ class Workspace:
                 self._record_validation()
                 self.save_checkpoint()
         bar.close()
-        if self.config.stage == "pretrain" and self.step == train.steps:
+        if self.step == train.steps:
             self.save_encoder()
         return self.history
 
@@ -325,11 +330,10 @@ class Workspace:
         self.history = LossHistory(history["train"], history["val_steps"], history["val"])
 
     def save_encoder(self) -> Path:
-        averaged: PretrainModel = self.ema.averaged
         payload = {
             "format": ENCODER_FORMAT,
             "config": self.config.to_dict(),
-            **averaged.encoder_payload(),
+            **encoder_payload(self.ema.averaged),
         }
         path = self.out_dir / ENCODER_FILE
         atomic_torch_save(payload, path)
@@ -365,12 +369,12 @@ def load_encoder_payload(path: str | Path, expected: ModelConfig) -> dict:
     """A pretrained encoder file, checked against the policy's sizes and method."""
     payload = torch.load(path, map_location="cpu", weights_only=True)
     if payload.get("format") != ENCODER_FORMAT:
-        raise ValueError(f"{path}: not an encoder written by `cordvip-train pretrain`")
+        raise ValueError(f"{path}: not an encoder written by a `cordvip-train` run")
     pretrained = payload["config"]["model"]
     wanted = expected.to_dict()
     if pretrained["method"] != wanted["method"]:
         raise ValueError(
-            f"{path}: pretrained with method {pretrained['method']}, this run is {wanted['method']}"
+            f"{path}: trained with method {pretrained['method']}, this run is {wanted['method']}"
         )
     mismatched = [f for f in ENCODER_FIELDS if pretrained[f] != wanted[f]]
     if mismatched:
