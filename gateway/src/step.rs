@@ -73,6 +73,17 @@ impl ModelNeeds {
     fn needs_poses(&self) -> bool {
         self.object || self.pose
     }
+
+    /// The scene clouds of `frames` as the model was trained on them: its
+    /// point count, from the box its training clouds were cropped to (absent
+    /// from older bundles: the paper's box, the service's default).
+    fn scene_cloud_request(&self, frames: Vec<v1::RgbdFrame>) -> v1::SceneCloudRequest {
+        v1::SceneCloudRequest {
+            frames,
+            crop: self.info.scene_crop,
+            num_points: self.info.scene_points,
+        }
+    }
 }
 
 /// Latencies of one step, in pipeline order, for the reply; each is also
@@ -491,11 +502,7 @@ impl Pipeline<'_> {
                 })?;
                 rgbd.push(frame.clone());
             }
-            let message = v1::SceneCloudRequest {
-                frames: rgbd,
-                crop: None,
-                num_points: self.model.info.scene_points,
-            };
+            let message = self.model.scene_cloud_request(rgbd);
             let timeout = self.backends.call_timeout;
             let scene = self
                 .backends
@@ -730,6 +737,31 @@ mod tests {
             ..Default::default()
         });
         assert!(matches!(unknown, Err(GatewayError::Precondition(_))));
+    }
+
+    #[test]
+    fn scene_clouds_are_asked_for_in_the_box_the_model_was_trained_on() {
+        let crop = v1::WorkspaceBox {
+            min_m: Some(v1::Vec3 {
+                x: -0.4,
+                y: -0.8,
+                z: 0.005,
+            }),
+            max_m: Some(v1::Vec3 {
+                x: 0.2,
+                y: -0.35,
+                z: 0.5,
+            }),
+        };
+        let mut dp3 = needs(&["scene_point_cloud"], 0);
+        dp3.info.scene_points = 512;
+        let request = dp3.scene_cloud_request(vec![v1::RgbdFrame::default(); 2]);
+        assert_eq!(
+            (request.crop, request.num_points, request.frames.len()),
+            (None, 512, 2)
+        );
+        dp3.info.scene_crop = Some(crop);
+        assert_eq!(dp3.scene_cloud_request(Vec::new()).crop, Some(crop));
     }
 
     #[test]

@@ -20,6 +20,7 @@ pub mod testing;
 
 use std::path::{Path, PathBuf};
 
+use cordvip_proto::convert::encode_vec3;
 use cordvip_proto::v1;
 
 pub use error::BundleError;
@@ -108,6 +109,10 @@ impl Manifest {
             action_dim: n(a.action_dim),
             ddim_steps: n(self.scheduler.num_inference_steps),
             scene_points: n(o.scene_points),
+            scene_crop: o.scene_crop.map(|crop| v1::WorkspaceBox {
+                min_m: Some(encode_vec3(&crop.min_m.into())),
+                max_m: Some(encode_vec3(&crop.max_m.into())),
+            }),
             frame_inputs: o
                 .frame_inputs
                 .iter()

@@ -188,6 +188,46 @@ fn inconsistent_manifests_are_refused_naming_the_key() {
 }
 
 #[test]
+fn a_scene_crop_reaches_model_info_and_bad_ones_are_refused() {
+    let mut value = manifest_value(&TinySpec::default());
+    value["observation"]["scene_crop"] =
+        serde_json::json!({"min_m": [-0.4, -0.8, 0.005], "max_m": [0.2, -0.35, 0.5]});
+    let message = refusal(&value);
+    assert!(message.contains("`observation.scene_crop`"), "{message}");
+    assert!(message.contains("takes no scene cloud"), "{message}");
+
+    value["observation"]["scene_points"] = 16.into();
+    let info = parse(&value).unwrap().model_info();
+    let crop = info.scene_crop.expect("the crop reaches ModelInfo");
+    assert_eq!(
+        crop.min_m.map(|v| (v.x, v.y, v.z)),
+        Some((-0.4, -0.8, 0.005))
+    );
+    assert_eq!(crop.max_m.map(|v| (v.x, v.y, v.z)), Some((0.2, -0.35, 0.5)));
+
+    value["observation"]["scene_crop"]["max_m"][2] = (-1.0).into();
+    let message = refusal(&value);
+    assert!(message.contains("`observation.scene_crop`"), "{message}");
+    assert!(
+        message.contains("axis z needs finite min ≤ max"),
+        "{message}"
+    );
+
+    value["observation"]["scene_crop"]["max_m"] = serde_json::json!([0.2, -0.35]);
+    let message = refusal(&value);
+    assert!(
+        message.contains("observation.scene_crop.max_m"),
+        "{message}"
+    );
+
+    // A bundle without the key crops to the paper's box, as before the key existed.
+    let info = parse(&manifest_value(&TinySpec::default()))
+        .unwrap()
+        .model_info();
+    assert_eq!(info.scene_crop, None);
+}
+
+#[test]
 fn a_state_based_bundle_needs_the_object_pose_normalizer() {
     let mut value = manifest_value(&TinySpec::state_based());
     value["normalizer"]

@@ -130,7 +130,7 @@ pub struct InputSpec {
     pub shape: Vec<usize>,
 }
 
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Observation {
     pub n_obs_steps: usize,
@@ -139,9 +139,30 @@ pub struct Observation {
     pub object_points: usize,
     pub scene_points: usize,
     pub hand_sampling_mode: HandSamplingMode,
+    /// The box the training scene clouds were cropped to; absent, the
+    /// paper's box (what the point-cloud service crops to by default).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scene_crop: Option<SceneCrop>,
     pub frame_inputs: Vec<InputSpec>,
     pub frame_feature_dim: usize,
     pub window_inputs: Vec<InputSpec>,
+}
+
+/// An axis-aligned box in the base frame, metres.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SceneCrop {
+    pub min_m: [f64; 3],
+    pub max_m: [f64; 3],
+}
+
+impl From<SceneCrop> for cordvip_geometry::scene_cloud::WorkspaceBox {
+    fn from(crop: SceneCrop) -> Self {
+        Self {
+            min_m: crop.min_m,
+            max_m: crop.max_m,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -493,6 +514,18 @@ impl Manifest {
         }
         if o.frame_feature_dim < 1 {
             return fail("observation.frame_feature_dim", "must be >= 1".into());
+        }
+        if let Some(crop) = o.scene_crop {
+            if o.scene_points == 0 {
+                return fail(
+                    "observation.scene_crop",
+                    "is set, but the model takes no scene cloud (scene_points 0)".into(),
+                );
+            }
+            let crop: cordvip_geometry::scene_cloud::WorkspaceBox = crop.into();
+            if let Err(err) = crop.validate() {
+                return fail("observation.scene_crop", err.to_string());
+            }
         }
         if a.horizon < 1 {
             return fail("action.horizon", "must be >= 1".into());

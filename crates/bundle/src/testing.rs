@@ -392,6 +392,7 @@ impl TinySpec {
                 object_points: self.object_points,
                 scene_points: 0,
                 hand_sampling_mode: HandSamplingMode::Fps,
+                scene_crop: None,
                 frame_inputs,
                 frame_feature_dim: self.frame_feature_dim,
                 window_inputs: vec![InputSpec {

@@ -30,8 +30,7 @@ from cordvip.sim.demos import (
     PUSHED_SEED_OFFSET,
     RECOVERY_AIM_ERROR_M,
     RECOVERY_SEED_OFFSET,
-    SIM_SCENE_CROP_MAX_M,
-    SIM_SCENE_CROP_MIN_M,
+    SIM_SCENE_CROP,
     CloudSettings,
     DemoError,
     PointCloudService,
@@ -46,7 +45,7 @@ from cordvip.sim.demos import (
 from cordvip.sim.expert import TOY_GRASP, ArmInverseKinematics, run_episode
 from cordvip.sim.objects import ASSETS_DIR
 from cordvip.sim.tasks import TASKS
-from cordvip.train.dataset.zarr_store import KNOWN_KEYS, read_dataset
+from cordvip.train.dataset.zarr_store import KNOWN_KEYS, read_dataset, read_scene_crop
 from cordvip.train.export import read_manifest
 
 SETTINGS = CloudSettings(hand_points=256, object_points=512, scene_points=256)
@@ -140,9 +139,11 @@ def test_contact_maps_are_in_range_and_light_up_at_the_grasp(dataset):
 
 def test_scene_clouds_lie_in_the_crop_and_see_the_toy(dataset):
     _, data = dataset
+    # The dataset records its box, for the manifest to tell the serving stack.
+    assert read_scene_crop(data.path) == {k: list(v) for k, v in SIM_SCENE_CROP.items()}
     scene = data.arrays["scene_point_cloud"]
-    assert np.all(scene >= np.array(SIM_SCENE_CROP_MIN_M) - 1e-6)
-    assert np.all(scene <= np.array(SIM_SCENE_CROP_MAX_M) + 1e-6)
+    assert np.all(scene >= np.array(SIM_SCENE_CROP["min_m"]) - 1e-6)
+    assert np.all(scene <= np.array(SIM_SCENE_CROP["max_m"]) + 1e-6)
     toy = data.arrays["object_point_cloud"][0, :TOY_POINTS]
     nearest = np.linalg.norm(scene[0][:, None] - toy[None], axis=2).min(axis=1)
     assert (nearest < 0.01).sum() >= 10
@@ -402,7 +403,10 @@ def test_make_bundle_warms_up_a_baseline_encoder_before_freezing_it(cordvip_bina
     assert scene
     for key, value in scene.items():
         torch.testing.assert_close(trained[f"obs_encoder.{key}"], value, rtol=0, atol=0)
-    assert read_manifest(out / "bundle")["model_id"].startswith("dp3-")
+    manifest = read_manifest(out / "bundle")
+    assert manifest["model_id"].startswith("dp3-")
+    # Served clouds must come from the box the training clouds were cropped to.
+    assert manifest["observation"]["scene_crop"] == {k: list(v) for k, v in SIM_SCENE_CROP.items()}
 
 
 def test_make_bundle_refuses_a_point_split_that_leaves_nothing(tmp_path, capsys):

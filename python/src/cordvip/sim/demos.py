@@ -146,8 +146,7 @@ HEALTH_SERVING = 1
 # The paper's scene-cloud box starts 0.1 m above the base, below which their table lies; the
 # simulated table top is the base plane z = 0, so this box starts just above it and spans the
 # tasks' placement regions (cordvip.sim.tasks) and the hand's moves above them.
-SIM_SCENE_CROP_MIN_M = (-0.40, -0.80, 0.005)
-SIM_SCENE_CROP_MAX_M = (0.20, -0.35, 0.50)
+SIM_SCENE_CROP = {"min_m": (-0.40, -0.80, 0.005), "max_m": (0.20, -0.35, 0.50)}
 
 MODES = {
     "fps": pointcloud_pb2.HAND_SAMPLING_MODE_FPS,
@@ -645,9 +644,11 @@ def scene_clouds(
 ) -> np.ndarray:
     depths = replay_depth(cell, task, episode)
     k = cell.intrinsics
-    crop = pointcloud_pb2.WorkspaceBox(
-        min_m=types_pb2.Vec3(**dict(zip("xyz", SIM_SCENE_CROP_MIN_M, strict=True))),
-        max_m=types_pb2.Vec3(**dict(zip("xyz", SIM_SCENE_CROP_MAX_M, strict=True))),
+    crop = types_pb2.WorkspaceBox(
+        **{
+            bound: types_pb2.Vec3(**dict(zip("xyz", corner, strict=True)))
+            for bound, corner in SIM_SCENE_CROP.items()
+        }
     )
     frame_template = {
         "camera_id": "sim-rgbd",
@@ -800,7 +801,13 @@ def build_dataset(
     if settings.scene_points:
         data["scene_point_cloud"] = np.concatenate([e.scene_point_cloud for e in per_episode])
     episode_ends = np.cumsum([episode.steps for episode in demos.episodes])
-    write_dataset(path, data, episode_ends, hand_sampling_mode=settings.hand_sampling_mode)
+    write_dataset(
+        path,
+        data,
+        episode_ends,
+        hand_sampling_mode=settings.hand_sampling_mode,
+        scene_crop=SIM_SCENE_CROP if settings.scene_points else None,
+    )
     summary = DatasetSummary(
         path=str(path),
         task=demos.task,

@@ -22,7 +22,11 @@ from pathlib import Path
 from cordvip.train.bench import eager_inference_timing
 from cordvip.train.config import METHODS, PRESETS, RunConfig, preset_configs
 from cordvip.train.dataset.synthetic import write_synthetic_dataset
-from cordvip.train.dataset.zarr_store import DatasetError, read_hand_sampling_mode
+from cordvip.train.dataset.zarr_store import (
+    DatasetError,
+    read_hand_sampling_mode,
+    read_scene_crop,
+)
 from cordvip.train.export import DEFAULT_OPSET, BundleError, export_bundle
 from cordvip.train.reference import write_ddim_fixture, write_reference
 from cordvip.train.workspace import CHECKPOINT_FILE, Workspace, load_checkpoint_payload
@@ -101,7 +105,14 @@ def run_config_from_args(args: argparse.Namespace, stage: str) -> RunConfig:
             f"--hand-sampling-mode {mode}, but {args.data} records hand clouds made by {recorded}"
         )
     preset = args.preset if model == preset_model else "custom"
-    return RunConfig(stage=stage, preset=preset, model=model, train=train, hand_sampling_mode=mode)
+    return RunConfig(
+        stage=stage,
+        preset=preset,
+        model=model,
+        train=train,
+        hand_sampling_mode=mode,
+        scene_crop=read_scene_crop(args.data),
+    )
 
 
 def run_stage(args: argparse.Namespace, stage: str) -> None:

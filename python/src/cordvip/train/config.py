@@ -161,6 +161,9 @@ class RunConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     hand_sampling_mode: str = "fps"
+    # The box the dataset's scene clouds were cropped to (zarr_store.SCENE_CROP_ATTR); None:
+    # the paper's box.
+    scene_crop: dict[str, list[float]] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -169,6 +172,7 @@ class RunConfig:
             "model": self.model.to_dict(),
             "train": self.train.to_dict(),
             "hand_sampling_mode": self.hand_sampling_mode,
+            "scene_crop": self.scene_crop,
         }
 
     @classmethod
@@ -179,6 +183,9 @@ class RunConfig:
             model=ModelConfig.from_dict(values["model"]),
             train=TrainConfig.from_dict(values["train"]),
             hand_sampling_mode=values["hand_sampling_mode"],
+            # Checkpoints written before the crop was recorded made their clouds in the
+            # paper's box.
+            scene_crop=values.get("scene_crop"),
         )
 
 

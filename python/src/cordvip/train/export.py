@@ -197,6 +197,11 @@ def build_manifest(policy: DiffusionPolicy, run: RunConfig) -> dict[str, Any]:
             "object_points": config.object_points if "object_point_cloud" in sources else 0,
             "scene_points": config.scene_points if "scene_point_cloud" in sources else 0,
             "hand_sampling_mode": run.hand_sampling_mode,
+            **(
+                {"scene_crop": run.scene_crop}
+                if "scene_point_cloud" in sources and run.scene_crop is not None
+                else {}
+            ),
             "frame_inputs": [
                 {"name": FRAME_INPUT_NAMES[s], "source": s, "shape": frame_shape(config, s)}
                 for s in sources

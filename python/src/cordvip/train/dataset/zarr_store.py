@@ -16,9 +16,10 @@ Arrays are chunked 100 frames along T and Blosc-zstd(3)+shuffle compressed like 
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import zarr
@@ -33,6 +34,10 @@ KNOWN_KEYS = CLOUD_KEYS | set(VECTOR_DIMS) | {"contact_map"}
 # Root attribute recording how hand clouds were made ("fps" | "fixed"); the manifest repeats it
 # because a policy must be served with clouds made the same way.
 HAND_SAMPLING_ATTR = "hand_sampling_mode"
+# Root attribute recording the base-frame box scene clouds were cropped to, {"min_m": [x, y, z],
+# "max_m": [x, y, z]}; the manifest repeats it, since a policy must be served clouds of the same
+# box. Absent: the paper's box, which the point-cloud service crops to by default.
+SCENE_CROP_ATTR = "scene_crop"
 
 
 class DatasetError(ValueError):
@@ -110,14 +115,26 @@ def read_dataset(
     return ZarrDataset(path, arrays, episode_ends, None if mode is None else str(mode))
 
 
-def read_hand_sampling_mode(path: str | Path) -> str | None:
-    """How the dataset's hand clouds were made, if its writer recorded it."""
+def _root_attribute(path: str | Path, name: str) -> Any:
     try:
         root = zarr.open_group(store=str(path), mode="r")
     except (FileNotFoundError, zarr.errors.GroupNotFoundError) as err:
         raise DatasetError(f"{path}: not a zarr dataset ({err})") from err
-    mode = root.attrs.get(HAND_SAMPLING_ATTR)
+    return root.attrs.get(name)
+
+
+def read_hand_sampling_mode(path: str | Path) -> str | None:
+    """How the dataset's hand clouds were made, if its writer recorded it."""
+    mode = _root_attribute(path, HAND_SAMPLING_ATTR)
     return None if mode is None else str(mode)
+
+
+def read_scene_crop(path: str | Path) -> dict[str, list[float]] | None:
+    """The box the dataset's scene clouds were cropped to, if its writer recorded it."""
+    crop = _root_attribute(path, SCENE_CROP_ATTR)
+    if crop is None:
+        return None
+    return {bound: [float(v) for v in crop[bound]] for bound in ("min_m", "max_m")}
 
 
 def write_dataset(
@@ -125,6 +142,7 @@ def write_dataset(
     data: Mapping[str, np.ndarray],
     episode_ends: Iterable[int],
     hand_sampling_mode: str | None = None,
+    scene_crop: Mapping[str, Sequence[float]] | None = None,
 ) -> None:
     """Create (or overwrite) a dataset at `path` in the authors' layout."""
     path = Path(path)
@@ -135,6 +153,8 @@ def write_dataset(
     root = zarr.open_group(store=str(path), mode="w")
     if hand_sampling_mode is not None:
         root.attrs[HAND_SAMPLING_ATTR] = hand_sampling_mode
+    if scene_crop is not None:
+        root.attrs[SCENE_CROP_ATTR] = {k: [float(v) for v in scene_crop[k]] for k in scene_crop}
     compressor = BloscCodec(cname="zstd", clevel=3, shuffle=BloscShuffle.shuffle)
     data_group = root.create_group("data")
     for key, values in data.items():
