@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from cordvip.train.config import RunConfig
 from cordvip.train.dataset.zarr_store import DatasetError
 from cordvip.train.workspace import Workspace
 
@@ -126,6 +127,21 @@ def test_resume_continues_exactly(dataset_path, tmp_path, tiny_config):
         torch.testing.assert_close(resumed.model.state_dict()[key], value, rtol=0, atol=0)
     for key, value in straight.ema.averaged.state_dict().items():
         torch.testing.assert_close(resumed.ema.averaged.state_dict()[key], value, rtol=0, atol=0)
+
+
+def test_a_checkpoint_from_before_the_scene_crop_was_recorded_resumes(
+    dataset_path, tmp_path, tiny_config
+):
+    config = tiny_config("train", "state_dp", steps=4, checkpoint_every=2)
+    Workspace(config, dataset_path, tmp_path).run(until_step=2, progress=False)
+    checkpoint = tmp_path / "checkpoint.pt"
+    payload = torch.load(checkpoint, weights_only=True)
+    del payload["config"]["scene_crop"]
+    torch.save(payload, checkpoint)
+    resumed = Workspace(RunConfig.from_dict(payload["config"]), dataset_path, tmp_path, resume=True)
+    assert resumed.step == 2
+    resumed.run(progress=False)
+    assert resumed.step == 4
 
 
 def test_pretrained_methods_need_an_encoder(dataset_path, tmp_path, tiny_config):

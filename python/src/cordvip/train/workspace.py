@@ -314,7 +314,9 @@ class Workspace:
 
     def load_checkpoint(self, path: str | Path) -> None:
         payload = load_checkpoint_payload(path)
-        if _without_device(payload["config"]) != _without_device(self.config.to_dict()):
+        # Through RunConfig, so a checkpoint from before a field existed reads with its default.
+        saved = RunConfig.from_dict(payload["config"]).to_dict()
+        if _without_device(saved) != _without_device(self.config.to_dict()):
             raise ValueError(f"{path}: the checkpoint was written by a run with another config")
         self.model.load_state_dict(payload["model"])
         self.ema.load_state_dict(payload["ema"])
