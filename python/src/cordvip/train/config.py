@@ -183,8 +183,8 @@ class RunConfig:
             model=ModelConfig.from_dict(values["model"]),
             train=TrainConfig.from_dict(values["train"]),
             hand_sampling_mode=values["hand_sampling_mode"],
-            # Checkpoints written before the crop was recorded made their clouds in the
-            # paper's box.
+            # A checkpoint from before the crop was recorded reads as the paper's box, which
+            # is wrong for the simulated cell's datasets of that time: retrain those.
             scene_crop=values.get("scene_crop"),
         )
 
