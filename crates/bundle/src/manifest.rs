@@ -148,7 +148,8 @@ pub struct Observation {
     pub window_inputs: Vec<InputSpec>,
 }
 
-/// An axis-aligned box in the base frame, metres.
+/// An axis-aligned box in the base frame, metres: the manifest's form of
+/// the geometry crate's `WorkspaceBox`, which stays free of serde.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SceneCrop {

@@ -176,15 +176,14 @@ class Workspace:
     def _prepare_encoder(self, pretrained_encoder: str | Path | None, load: bool) -> None:
         model_config = self.config.model
         policy: DiffusionPolicy = self.model
-        if load and model_config.is_pretrained:
-            if pretrained_encoder is None:
-                raise ValueError(
-                    f"method {model_config.method} fine-tunes a pretrained encoder: pass"
-                    " --pretrained RUN/encoder.pt (or use method cordvip_no_pretrain)"
-                )
-            policy.load_pretrained_encoder(load_encoder_payload(pretrained_encoder, model_config))
-        elif load and pretrained_encoder is not None:
-            # A method without pretraining starts from the encoder a policy run of it trained.
+        if load and model_config.is_pretrained and pretrained_encoder is None:
+            raise ValueError(
+                f"method {model_config.method} fine-tunes a pretrained encoder: pass"
+                " --pretrained RUN/encoder.pt (or use method cordvip_no_pretrain)"
+            )
+        if load and pretrained_encoder is not None:
+            # A pretraining run's encoder, or for a method without pretraining the encoder a
+            # policy run of it trained.
             policy.load_pretrained_encoder(load_encoder_payload(pretrained_encoder, model_config))
         train = self.config.train
         if train.freeze_frame_encoder and load and pretrained_encoder is None:
