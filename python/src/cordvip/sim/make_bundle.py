@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import enum
 import json
 import os
 import platform
@@ -54,12 +55,24 @@ from cordvip.train.workspace import CHECKPOINT_FILE, ENCODER_FILE, Workspace
 
 RECORD_FILE = "make-bundle.json"
 DATA_DIR = "data.zarr"
-PRETRAIN_DIR = "pretrain"
-WARMUP_DIR = "warmup"
-TRAIN_DIR = "train"
 BUNDLE_DIR = "bundle"
 EDGE_LOGS_DIR = "record-logs"
 LOSS_TAIL_STEPS = 10
+
+
+class Stage(enum.Enum):
+    """A training stage; its value names both its folder under OUT and its key in the record."""
+
+    PRETRAIN = "pretrain"
+    # A policy run with the pretraining's steps and batch size, for a method without
+    # pretraining whose frame encoder the policy stage keeps frozen.
+    WARMUP = "warmup"
+    TRAIN = "train"
+
+    @property
+    def run_kind(self) -> str:
+        """The `cordvip-train` command this stage runs."""
+        return "pretrain" if self is Stage.PRETRAIN else "train"
 
 
 @dataclass
@@ -130,13 +143,13 @@ class BundleOptions:
         values["cordvip"] = None if self.cordvip is None else str(self.cordvip)
         return values
 
-    def namespace(self, data: Path, stage: str) -> argparse.Namespace:
+    def namespace(self, data: Path, stage: Stage) -> argparse.Namespace:
         """The flags `cordvip-train pretrain|train` would have been given for this stage
         (a warm-up is a `train` run with the pretraining's steps and batch size)."""
         values: dict[str, Any] = dict.fromkeys((*MODEL_FLAGS, *TRAIN_FLAGS))
         values.update({k: v for k, v in self.sizes.items() if v is not None})
         values.update({k: v for k, v in self.optimisation.items() if v is not None})
-        like_pretraining = stage in ("pretrain", "warmup")
+        like_pretraining = stage is not Stage.TRAIN
         values["steps"] = self.pretrain_steps if like_pretraining else self.train_steps
         batch_size = self.pretrain_batch_size if like_pretraining else self.train_batch_size
         if batch_size is not None:
@@ -148,7 +161,7 @@ class BundleOptions:
             method=self.method,
             points=self.points,
             freeze_encoder=False,
-            freeze_frame_encoder=self.freeze_frame_encoder and stage == "train",
+            freeze_frame_encoder=self.freeze_frame_encoder and stage is Stage.TRAIN,
             hand_sampling_mode=self.hand_sampling_mode,
         )
 
@@ -209,12 +222,12 @@ def shown_path(path: Path) -> str:
 
 
 def run_stage(
-    options: BundleOptions, stage: str, data: Path, out: Path, pretrained: Path | None
+    options: BundleOptions, stage: Stage, data: Path, pretrained: Path | None
 ) -> dict[str, Any]:
-    run_kind = "pretrain" if stage == "pretrain" else "train"
-    config = run_config_from_args(options.namespace(data, stage), run_kind)
+    """Runs `stage` into its folder under `options.out`; returns its record."""
+    config = run_config_from_args(options.namespace(data, stage), stage.run_kind)
     started = time.perf_counter()
-    workspace = Workspace(config, data, out, pretrained)
+    workspace = Workspace(config, data, options.out / stage.value, pretrained)
     history = workspace.run(progress=options.progress)
     wall_s = time.perf_counter() - started
     tail = history.train[-LOSS_TAIL_STEPS:]
@@ -346,24 +359,22 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
     model, _ = preset_configs(options.preset, "train")
     if dataclasses.replace(model, method=options.method).is_pretrained:
         log(f"== pretrain the encoder ({options.method}, preset {options.preset})")
-        record["stages"]["pretrain"] = run_stage(
-            options, "pretrain", data, out / PRETRAIN_DIR, None
-        )
-        pretrained = out / PRETRAIN_DIR / ENCODER_FILE
+        record["stages"][Stage.PRETRAIN.value] = run_stage(options, Stage.PRETRAIN, data, None)
+        pretrained = out / Stage.PRETRAIN.value / ENCODER_FILE
         save("pretrained")
     elif options.freeze_frame_encoder:
         log(f"== warm up the encoder with the policy loss ({options.method} has no pretraining)")
-        record["stages"]["warmup"] = run_stage(options, "warmup", data, out / WARMUP_DIR, None)
-        pretrained = out / WARMUP_DIR / ENCODER_FILE
+        record["stages"][Stage.WARMUP.value] = run_stage(options, Stage.WARMUP, data, None)
+        pretrained = out / Stage.WARMUP.value / ENCODER_FILE
         save("warmed up")
 
     log(f"== train the policy ({options.method})")
-    record["stages"]["train"] = run_stage(options, "train", data, out / TRAIN_DIR, pretrained)
+    record["stages"][Stage.TRAIN.value] = run_stage(options, Stage.TRAIN, data, pretrained)
     save("trained")
 
     log(f"== export {out / BUNDLE_DIR}")
     stage_started = time.perf_counter()
-    parity = export_bundle(out / TRAIN_DIR / CHECKPOINT_FILE, out / BUNDLE_DIR)
+    parity = export_bundle(out / Stage.TRAIN.value / CHECKPOINT_FILE, out / BUNDLE_DIR)
     manifest = read_manifest(out / BUNDLE_DIR)
     record["stages"]["export"] = {
         "model_id": manifest["model_id"],
