@@ -69,6 +69,10 @@ class Stage(enum.Enum):
     WARMUP = "warmup"
     TRAIN = "train"
 
+    def folder(self, out: Path) -> Path:
+        """Where the stage's run writes under make-bundle's OUT."""
+        return out / self.value
+
     @property
     def run_kind(self) -> str:
         """The `cordvip-train` command this stage runs."""
@@ -227,7 +231,7 @@ def run_stage(
     """Runs `stage` into its folder under `options.out`; returns its record."""
     config = run_config_from_args(options.namespace(data, stage), stage.run_kind)
     started = time.perf_counter()
-    workspace = Workspace(config, data, options.out / stage.value, pretrained)
+    workspace = Workspace(config, data, stage.folder(options.out), pretrained)
     history = workspace.run(progress=options.progress)
     wall_s = time.perf_counter() - started
     tail = history.train[-LOSS_TAIL_STEPS:]
@@ -360,12 +364,12 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
     if dataclasses.replace(model, method=options.method).is_pretrained:
         log(f"== pretrain the encoder ({options.method}, preset {options.preset})")
         record["stages"][Stage.PRETRAIN.value] = run_stage(options, Stage.PRETRAIN, data, None)
-        pretrained = out / Stage.PRETRAIN.value / ENCODER_FILE
+        pretrained = Stage.PRETRAIN.folder(out) / ENCODER_FILE
         save("pretrained")
     elif options.freeze_frame_encoder:
         log(f"== warm up the encoder with the policy loss ({options.method} has no pretraining)")
         record["stages"][Stage.WARMUP.value] = run_stage(options, Stage.WARMUP, data, None)
-        pretrained = out / Stage.WARMUP.value / ENCODER_FILE
+        pretrained = Stage.WARMUP.folder(out) / ENCODER_FILE
         save("warmed up")
 
     log(f"== train the policy ({options.method})")
@@ -374,7 +378,7 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
 
     log(f"== export {out / BUNDLE_DIR}")
     stage_started = time.perf_counter()
-    parity = export_bundle(out / Stage.TRAIN.value / CHECKPOINT_FILE, out / BUNDLE_DIR)
+    parity = export_bundle(Stage.TRAIN.folder(out) / CHECKPOINT_FILE, out / BUNDLE_DIR)
     manifest = read_manifest(out / BUNDLE_DIR)
     record["stages"]["export"] = {
         "model_id": manifest["model_id"],
