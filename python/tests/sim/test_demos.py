@@ -305,6 +305,34 @@ def test_another_action_lookahead_is_refused_where_the_agent_records(tmp_path, c
     assert not (tmp_path / "run").exists()
 
 
+def test_an_action_source_other_than_the_authors_is_refused_where_it_cannot_apply(tmp_path, capsys):
+    run = ["make-bundle", "--demos", "1", "--out", str(tmp_path / "run")]
+    commanded = ["--action-source", "commanded"]
+    assert main([*run, *commanded, "--record-via", "edge"]) == EXIT_USAGE
+    assert "--action-source commanded needs --record-via in-process" in capsys.readouterr().err
+    assert main([*run, *commanded, "--action-lookahead-frames", "1"]) == EXIT_USAGE
+    assert "--action-lookahead-frames needs --action-source measured" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*run, "--action-source", "planned"])
+    assert "--action-source: invalid choice: 'planned'" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_commanded_action_labels_are_the_targets_the_expert_sent(demos, cordvip_binary, tmp_path):
+    path = tmp_path / "data.zarr"
+    settings = dataclasses.replace(SETTINGS, scene_points=0)
+    summary = build_dataset(path, demos, cordvip_binary, settings, action_source="commanded")
+    assert summary.to_dict()["action_source"] == "commanded"
+    data = read_dataset(path, ["joint_state", "joint_action"])
+    np.testing.assert_allclose(
+        data.arrays["joint_action"], np.concatenate([e.commanded for e in demos.episodes])
+    )
+    with pytest.raises(DemoError, match="action source 'planned' is not one of"):
+        build_dataset(
+            tmp_path / "other.zarr", demos, cordvip_binary, settings, action_source="planned"
+        )
+
+
 def test_a_missing_binary_says_how_to_build_it(tmp_path, monkeypatch):
     with pytest.raises(DemoError, match=BUILD_COMMAND):
         find_cordvip_binary(tmp_path / "cordvip")

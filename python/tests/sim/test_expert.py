@@ -15,6 +15,7 @@ from cordvip.sim.expert import (
     ArmPush,
     Waypoint,
     palm_down,
+    replay_targets,
     run_episode,
 )
 from cordvip.sim.tasks import CONTROL_PERIOD_S, HOME_JOINTS, TASKS
@@ -45,6 +46,19 @@ def test_expert_succeeds(task, seed, ik):
     episode = run_episode(task, seed, ik)
     assert episode.success, episode.measures
     assert episode.steps < TASKS[task].max_steps
+
+
+def test_commanded_targets_replayed_flip_the_cup_where_the_measured_labels_drop_it(ik):
+    # A closed hand measures where the cup stops its fingers: those joints, sent back as
+    # targets, do not squeeze it, and it slips out. The commanded targets replay the expert.
+    episode = run_episode("flipcup", 0, ik)
+    assert episode.success, episode.measures
+    assert replay_targets("flipcup", 0, episode.action_labels("commanded")).success
+    dropped = replay_targets("flipcup", 0, episode.action_labels("measured"))
+    assert not dropped.success
+    assert dropped.measures["cup_tilt_deg"] > 45.0
+    with pytest.raises(ValueError, match="'planned' is not one of measured, commanded"):
+        episode.action_labels("planned")
 
 
 @pytest.fixture(scope="module")

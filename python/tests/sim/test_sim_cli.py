@@ -20,6 +20,15 @@ def test_expert_prints_the_success_rate(capsys):
     assert "flipcup: 1/1 = 100.0% success" in out
 
 
+def test_expert_replays_each_source_of_action_labels(capsys):
+    argv = ["expert", "--task", "flipcup", "--seeds", "1", "--replay-labels"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "  its labels replayed: measured FAILURE, commanded success\n" in out
+    assert "flipcup: measured labels replayed: 0/1" in out
+    assert "flipcup: commanded labels replayed: 1/1" in out
+
+
 def test_expert_aims_off_by_the_aim_error(capsys):
     argv = ["expert", "--task", "pickplace", "--seeds", "1", "--first-seed", "1"]
     assert main([*argv, "--aim-error=0.04,0,0", "--grasp-attempts", "1"]) == 0

@@ -66,11 +66,13 @@ from cordvip.sim.evaluate import (
     run_evaluation,
 )
 from cordvip.sim.expert import (
+    ACTION_SOURCES,
     GRASP_ATTEMPTS,
     ArmInverseKinematics,
     Grasp,
     ScriptedExpert,
     observe,
+    replay_targets,
     run_episode,
     step_towards,
 )
@@ -248,6 +250,14 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"PickPlace grasps before the expert gives up (default {GRASP_ATTEMPTS})",
     )
     expert.add_argument("--grasp", type=grasp_file, metavar="FILE", help=GRASP_HELP)
+    expert.add_argument(
+        "--replay-labels",
+        action="store_true",
+        help="also replay each episode's action labels, from every --action-source of"
+        " make-bundle, open loop from the episode's start as a policy that imitated them"
+        f" exactly would (measured: the state {ACTION_LOOKAHEAD_FRAMES} frames on), and print"
+        " whether each succeeds",
+    )
 
     render = commands.add_parser(
         "render", help="save one RGB and one depth PNG of a task's episode, at its start or later"
@@ -449,6 +459,14 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
         metavar="K",
         help="each frame's action is the measured joint state K frames on (default"
         f" {ACTION_LOOKAHEAD_FRAMES}, the authors'; in-process recording only)",
+    )
+    bundle.add_argument(
+        "--action-source",
+        choices=ACTION_SOURCES,
+        default=ACTION_SOURCES[0],
+        help="measured (default, the authors' rule): each frame's action is the measured joint"
+        " state --action-lookahead-frames on; commanded: the targets the expert sent at that"
+        " frame, which keep a closed hand squeezing (in-process recording only)",
     )
     bundle.add_argument(
         "--record-via",
@@ -674,6 +692,7 @@ def expert(args: argparse.Namespace) -> int:
     ik = ArmInverseKinematics()
     for task in TASKS if args.task == "all" else [args.task]:
         successes, started = 0, time.perf_counter()
+        replayed_successes = dict.fromkeys(ACTION_SOURCES, 0)
         for seed in range(args.first_seed, args.first_seed + args.seeds):
             episode = run_episode(
                 task,
@@ -692,12 +711,22 @@ def expert(args: argparse.Namespace) -> int:
                 f" grasp{'' if misses == 1 else 's'}  {measures}",
                 flush=True,
             )
+            if args.replay_labels:
+                verdicts = []
+                for source in ACTION_SOURCES:
+                    outcome = replay_targets(task, seed, episode.action_labels(source))
+                    replayed_successes[source] += outcome.success
+                    verdicts.append(f"{source} {'success' if outcome.success else 'FAILURE'}")
+                print(f"  its labels replayed: {', '.join(verdicts)}", flush=True)
         elapsed = time.perf_counter() - started
         print(
             f"{task}: {successes}/{args.seeds} = {successes / args.seeds:.1%} success"
             f" (seeds {args.first_seed}..{args.first_seed + args.seeds - 1}, {elapsed:.0f} s)",
             flush=True,
         )
+        if args.replay_labels:
+            for source, count in replayed_successes.items():
+                print(f"{task}: {source} labels replayed: {count}/{args.seeds}", flush=True)
     return 0
 
 
@@ -832,6 +861,7 @@ def make_bundle(args: argparse.Namespace, argv: list[str]) -> int:
         offset_hold_demos=args.offset_hold_demos,
         grasp=args.grasp,
         action_lookahead_frames=args.action_lookahead_frames,
+        action_source=args.action_source,
         record_via=args.record_via,
         preset=args.preset,
         method=args.method,

@@ -39,6 +39,7 @@ from google.protobuf import wrappers_pb2
 import cordvip.sim  # noqa: F401 - chooses the OpenGL back end before mujoco is imported
 from cordvip.sim.cell import DEFAULT_IMAGE_SIZE, Cell, pose_matrix, quat_to_rotation
 from cordvip.sim.expert import (
+    ACTION_SOURCES,
     ArmInverseKinematics,
     ArmPush,
     Episode,
@@ -702,7 +703,9 @@ class DatasetSummary:
     # How the demonstrations were recorded: "in-process" (record_demos) or "edge"
     # (cordvip.sim.edge_demos).
     recorded_via: str = "in-process"
-    # Each frame's action is the measured state this many frames on.
+    # Each frame's action: the measured state `action_lookahead_frames` on, or the expert's
+    # commanded targets (expert.ACTION_SOURCES).
+    action_source: str = "measured"
     action_lookahead_frames: int = ACTION_LOOKAHEAD_FRAMES
 
     @property
@@ -724,6 +727,7 @@ class DatasetSummary:
             "hand_sampling_mode": self.hand_sampling_mode,
             "pointcloud_service": self.pointcloud_service,
             "recorded_via": self.recorded_via,
+            "action_source": self.action_source,
             "action_lookahead_frames": self.action_lookahead_frames,
             "wall_s": round(self.wall_s, 1),
         }
@@ -750,12 +754,18 @@ def build_dataset(
     settings: CloudSettings = CloudSettings(),
     log: Log = _quiet,
     action_lookahead_frames: int = ACTION_LOOKAHEAD_FRAMES,
+    action_source: str = "measured",
 ) -> DatasetSummary:
     """Writes `demos` to `path` in the authors' layout, clouds made by the service `binary`.
-    Each frame's action is the measured state `action_lookahead_frames` frames on (the authors'
-    2 by default)."""
+    Each frame's action is, from `action_source` (ACTION_SOURCES), the measured state
+    `action_lookahead_frames` frames on (the authors' rule and 2, the defaults) or the targets
+    the expert commanded at the frame."""
     if not demos.episodes:
         raise DemoError("no demonstrations to build a dataset from")
+    if action_source not in ACTION_SOURCES:
+        raise DemoError(
+            f"action source {action_source!r} is not one of {', '.join(ACTION_SOURCES)}"
+        )
     if settings.hand_sampling_mode not in MODES:
         raise DemoError(
             f"hand sampling mode {settings.hand_sampling_mode!r} is not one of {', '.join(MODES)}"
@@ -794,7 +804,7 @@ def build_dataset(
         "contact_map": np.concatenate([e.contact_map for e in per_episode]),
         "joint_state": np.concatenate([e.joint_state for e in demos.episodes]),
         "joint_action": np.concatenate(
-            [e.actions_ahead(action_lookahead_frames) for e in demos.episodes]
+            [e.action_labels(action_source, action_lookahead_frames) for e in demos.episodes]
         ),
         "object_pose": np.concatenate([e.object_poses[moved_object] for e in demos.episodes]),
     }
@@ -820,6 +830,7 @@ def build_dataset(
         hand_sampling_mode=settings.hand_sampling_mode,
         pointcloud_service=description,
         wall_s=time.perf_counter() - started,
+        action_source=action_source,
         action_lookahead_frames=action_lookahead_frames,
     )
     # Provenance beside the arrays; readers of the authors' layout ignore extra attributes.

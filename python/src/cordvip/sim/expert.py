@@ -24,7 +24,7 @@ import numpy as np
 
 from cordvip.sim.cell import Cell, rotation_to_quat
 from cordvip.sim.objects import BOWL, BOWL_HEIGHT_M, CUP, TOY, SceneObject
-from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS, FlipCup, PickPlace, Task
+from cordvip.sim.tasks import CONTROL_PERIOD_S, TASKS, FlipCup, Outcome, PickPlace, Task
 from cordvip.train.config import HAND_JOINTS, JOINT_DIM
 from cordvip.train.dataset.synthetic import ACTION_LOOKAHEAD_FRAMES
 
@@ -515,6 +515,14 @@ def palm_down(finger_row: np.ndarray, thumb_along: np.ndarray | None = None) -> 
     return np.column_stack([np.cross(row, UP), row, UP])
 
 
+# Where a demonstration's action labels come from. "measured" is the authors' rule (the joint
+# state ACTION_LOOKAHEAD_FRAMES on). A hand closed on an object measures where the object
+# stops its fingers, so played back as targets that state squeezes nothing: in this cell,
+# replaying a demonstration's measured labels drops the cup and the toy, where replaying its
+# commanded targets (which ask the fingers past the surface) succeeds (BENCHMARKS.md).
+ACTION_SOURCES = ("measured", "commanded")
+
+
 @dataclass
 class Episode:
     """One recorded demonstration, every array per control step."""
@@ -557,6 +565,17 @@ class Episode:
         ahead = np.minimum(np.arange(self.steps) + frames, self.steps - 1)
         return self.joint_state[ahead]
 
+    def action_labels(
+        self, source: str, lookahead_frames: int = ACTION_LOOKAHEAD_FRAMES
+    ) -> np.ndarray:
+        """Each frame's training action from `source` (ACTION_SOURCES): the measured state
+        `lookahead_frames` on, or the targets the expert commanded at that frame."""
+        if source == "measured":
+            return self.actions_ahead(lookahead_frames)
+        if source == "commanded":
+            return self.commanded
+        raise ValueError(f"action source {source!r} is not one of {', '.join(ACTION_SOURCES)}")
+
 
 def _since(at: int | None, step: int) -> int | None:
     """A control step `at` counted from `step`; None when it is not in the steps from there."""
@@ -580,6 +599,24 @@ def step_towards(cell: Cell, previous: np.ndarray, action: np.ndarray, substeps:
     for i in range(1, substeps + 1):
         cell.command(previous + (action - previous) * (i / substeps))
         cell.step()
+
+
+def replay_targets(task_name: str, seed: int, targets: np.ndarray) -> Outcome:
+    """Plays `targets` (T, 22), one row per control step, open loop from the start of `seed`'s
+    episode and evaluates: what a policy that outputs exactly those actions would achieve.
+    Like the expert's episodes, each step's targets are interpolated at the physics rate."""
+    task = TASKS[task_name]()
+    cell = Cell(task.objects)
+    try:
+        task.reset(cell, seed)
+        substeps = round(CONTROL_PERIOD_S / cell.model.opt.timestep)
+        previous = cell.target()
+        for action in targets:
+            step_towards(cell, previous, action, substeps)
+            previous = action
+        return task.evaluate(cell)
+    finally:
+        cell.close()
 
 
 def run_episode(

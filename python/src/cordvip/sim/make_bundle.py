@@ -45,7 +45,7 @@ from cordvip.sim.demos import (
     record_demos,
 )
 from cordvip.sim.edge_demos import record_dataset_via_edge
-from cordvip.sim.expert import Grasp
+from cordvip.sim.expert import ACTION_SOURCES, Grasp
 from cordvip.sim.tasks import TASKS
 from cordvip.train.cli import MODEL_FLAGS, TRAIN_FLAGS, run_config_from_args
 from cordvip.train.config import preset_configs
@@ -99,8 +99,10 @@ class BundleOptions:
     # The expert's grasp in every demonstration (`cordvip-sim grasp-search`'s); None keeps the
     # task's own. In-process recording only.
     grasp: Grasp | None = None
-    # Each frame's action is the measured state this many frames on: the authors' 2, or the
-    # frames by which the cell's servos lag their targets; in-process recording only.
+    # Each frame's action: the measured state `action_lookahead_frames` on (the authors' rule
+    # and 2), or the targets the expert commanded (expert.ACTION_SOURCES); anything but the
+    # authors' in-process recording only.
+    action_source: str = "measured"
     action_lookahead_frames: int = ACTION_LOOKAHEAD_FRAMES
     record_via: str = "in-process"
     preset: str = "small"
@@ -279,6 +281,17 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
     ):
         # The agent's recorder applies the authors' rule itself.
         raise DemoError("--action-lookahead-frames needs --record-via in-process")
+    if options.action_source not in ACTION_SOURCES:
+        raise DemoError(
+            f"--action-source {options.action_source!r} is not one of {', '.join(ACTION_SOURCES)}"
+        )
+    if options.action_source != "measured":
+        if options.record_via != "in-process":
+            raise DemoError(
+                f"--action-source {options.action_source} needs --record-via in-process"
+            )
+        if options.action_lookahead_frames != ACTION_LOOKAHEAD_FRAMES:
+            raise DemoError("--action-lookahead-frames needs --action-source measured")
     if options.grasp is not None and options.record_via != "in-process":
         raise DemoError("--grasp needs --record-via in-process")
     binary = find_cordvip_binary(options.cordvip)
@@ -355,6 +368,7 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
             settings,
             log=log,
             action_lookahead_frames=options.action_lookahead_frames,
+            action_source=options.action_source,
         )
     record["stages"]["dataset"] = {**summary.to_dict(), "path": DATA_DIR}
     save("dataset built")
