@@ -13,6 +13,7 @@ use cordvip_rtde::arm::{
     DEFAULT_SCRIPT_PORT,
 };
 
+use crate::recording::ActionSource;
 use crate::schedule::BlendMode;
 
 /// The gateway on this host (`cordvip_rpc::ports::GATEWAY`).
@@ -172,6 +173,13 @@ pub struct EdgeConfig {
     /// those). Default: every episode.
     #[arg(long, env = "CORDVIP_EDGE_RECORD_SUCCESSES_ONLY")]
     pub record_successes_only: bool,
+    /// With `--record`, what each frame's `joint_action` is: `measured`,
+    /// the authors' rule, the joint state 2 frames on; `commanded`, the
+    /// target sent to the drivers at the next frame, which keeps a closed
+    /// hand squeezing.
+    #[arg(long, env = "CORDVIP_EDGE_RECORD_ACTIONS", value_enum,
+          default_value_t = ActionSource::Measured)]
+    pub record_actions: ActionSource,
     /// Which drivers run the robot.
     #[arg(long, env = "CORDVIP_EDGE_DRIVERS", value_enum, default_value_t = DriverKind::Kinematic)]
     pub drivers: DriverKind,
@@ -358,6 +366,12 @@ impl EdgeConfig {
             {
                 return bad("record-object-points", format!("{id} is given twice"));
             }
+        }
+        if self.record_actions != ActionSource::Measured && self.record.is_none() {
+            return bad(
+                "record-actions",
+                "chooses what is recorded; it needs --record".to_owned(),
+            );
         }
         if self.record_successes_only {
             if self.record.is_none() {
@@ -597,6 +611,7 @@ mod tests {
                 ],
                 "record-object-points",
             ),
+            (&["--record-actions", "commanded"], "record-actions"),
             (
                 &["--drivers", "sim", "--record-successes-only"],
                 "record-successes-only",

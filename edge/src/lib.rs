@@ -266,7 +266,7 @@ pub async fn run_session(
     };
     let recording = dataset
         .as_ref()
-        .map(|_| EpisodeBuffer::new(episode_id.clone()));
+        .map(|_| EpisodeBuffer::new(episode_id.clone(), config.record_actions));
     let mut session = Session::new(
         settings,
         clock,

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! data/joint_state         (T, 22)   observed joint positions, radians
-//! data/joint_action        (T, 22)   absolute targets: the joint_state 2 frames on
+//! data/joint_action        (T, 22)   absolute targets: the joint_state 2 frames on, or commanded
 //! data/object_pose         (T, 7)    x y z qw qx qy qz of the first object, when the cell knows poses
 //! data/hand_point_cloud    (T, N, 3) } with a point-cloud service: its
 //! data/object_point_cloud  (T, M, 3) } InteractionCloud for the episode's
@@ -11,10 +11,11 @@
 //! meta/episode_ends        (E,)      int64, cumulative exclusive ends
 //! ```
 //!
-//! One frame per observation. `joint_action[k]` follows the authors'
-//! convention ([`ACTION_LOOKAHEAD_FRAMES`]): the measured joint state of
-//! frame `min(k + 2, T - 1)`, not what the agent commanded; the last two
-//! frames, with no frame two on, take the final state.
+//! One frame per observation. By default `joint_action[k]` follows the
+//! authors' convention ([`ACTION_LOOKAHEAD_FRAMES`]): the measured joint
+//! state of frame `min(k + 2, T - 1)`, not what the agent commanded; the
+//! last two frames, with no frame two on, take the final state.
+//! [`ActionSource::Commanded`] records the target the agent sent instead.
 //!
 //! An episode is buffered in memory ([`EpisodeBuffer`]) and written by
 //! [`Dataset::commit`] only when complete, so a crash while recording
@@ -49,6 +50,22 @@ pub const OBJECT_POSE_WIDTH: usize = 7;
 /// from either recorder train alike.
 pub const ACTION_LOOKAHEAD_FRAMES: usize = 2;
 
+/// What a recorded frame's `joint_action` is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum ActionSource {
+    /// The authors' rule: the measured joint state
+    /// [`ACTION_LOOKAHEAD_FRAMES`] frames on.
+    #[default]
+    Measured,
+    /// The target sent to the drivers at the next frame, the end of this
+    /// frame's control period (the last frame: its own). A hand closed on
+    /// an object measures where the object stops its fingers; sent back as
+    /// targets, those joints squeeze nothing, where the commanded ones ask
+    /// the fingers past the surface (in the simulated cell, measured labels
+    /// replayed drop the cup that commanded ones flip: BENCHMARKS.md).
+    Commanded,
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum RecordingError {
     #[error("{path}: {reason}")]
@@ -70,6 +87,8 @@ pub enum RecordingError {
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordedFrame {
     pub joint_state_rad: JointVector,
+    /// The last target sent to the drivers when the joints were read.
+    pub commanded_rad: JointVector,
     /// Ground-truth poses, when the cell knows them.
     pub object_poses: Vec<(String, Isometry3<f64>)>,
 }
@@ -78,13 +97,15 @@ pub struct RecordedFrame {
 #[derive(Debug, Clone)]
 pub struct EpisodeBuffer {
     episode_id: String,
+    action_source: ActionSource,
     frames: Vec<RecordedFrame>,
 }
 
 impl EpisodeBuffer {
-    pub fn new(episode_id: impl Into<String>) -> Self {
+    pub fn new(episode_id: impl Into<String>, action_source: ActionSource) -> Self {
         Self {
             episode_id: episode_id.into(),
+            action_source,
             frames: Vec::new(),
         }
     }
@@ -101,9 +122,9 @@ impl EpisodeBuffer {
         self.frames.is_empty()
     }
 
-    /// The episode's arrays, each action the state
-    /// [`ACTION_LOOKAHEAD_FRAMES`] frames on. Every frame must carry the
-    /// same objects as the first.
+    /// The episode's arrays, each action from the buffer's
+    /// [`ActionSource`]. Every frame must carry the same objects as the
+    /// first.
     pub fn into_episode(self) -> Result<Episode, RecordingError> {
         let episode_id = self.episode_id;
         let fail = |reason: String| RecordingError::Episode {
@@ -130,8 +151,13 @@ impl EpisodeBuffer {
             .collect();
         for (k, frame) in self.frames.iter().enumerate() {
             joint_state.extend(frame.joint_state_rad.iter().map(|&q| q as f32));
-            let ahead = &self.frames[(k + ACTION_LOOKAHEAD_FRAMES).min(frames - 1)];
-            joint_action.extend(ahead.joint_state_rad.iter().map(|&q| q as f32));
+            let action = match self.action_source {
+                ActionSource::Measured => {
+                    &self.frames[(k + ACTION_LOOKAHEAD_FRAMES).min(frames - 1)].joint_state_rad
+                }
+                ActionSource::Commanded => &self.frames[(k + 1).min(frames - 1)].commanded_rad,
+            };
+            joint_action.extend(action.iter().map(|&q| q as f32));
             if frame.object_poses.len() != objects.len() {
                 return Err(fail(format!(
                     "frame {k} has {} object poses, the first frame {}",
@@ -400,6 +426,8 @@ mod tests {
     fn frame(q: f64, objects: &[&str]) -> RecordedFrame {
         RecordedFrame {
             joint_state_rad: [q; JOINT_COUNT],
+            // As if each target were reached one frame later, short by 0.5.
+            commanded_rad: [q + 0.5; JOINT_COUNT],
             object_poses: objects
                 .iter()
                 .map(|id| ((*id).to_owned(), Isometry3::translation(q, 0.0, 0.0)))
@@ -408,12 +436,12 @@ mod tests {
     }
 
     #[test]
-    fn actions_are_the_state_two_frames_on_and_the_last_two_frames_the_final_state() {
-        let mut buffer = EpisodeBuffer::new("e");
+    fn actions_are_the_state_two_frames_on_or_the_next_frames_target() {
+        let mut buffer = EpisodeBuffer::new("e", ActionSource::Measured);
         for q in [0.0, 1.0, 2.0, 3.0, 4.0] {
             buffer.push(frame(q, &["cup"]));
         }
-        let episode = buffer.into_episode().unwrap();
+        let episode = buffer.clone().into_episode().unwrap();
         assert_eq!(episode.frames, 5);
         let rows = |values: &[f32]| -> Vec<f32> {
             values.chunks_exact(JOINT_COUNT).map(|row| row[0]).collect()
@@ -430,11 +458,16 @@ mod tests {
         let poses = episode.object_pose_rows().unwrap();
         assert_eq!(poses.len(), 5 * OBJECT_POSE_WIDTH);
         assert_eq!(&poses[7..14], &[1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]);
+
+        buffer.action_source = ActionSource::Commanded;
+        let commanded = buffer.into_episode().unwrap();
+        assert_eq!(commanded.joint_state, episode.joint_state);
+        assert_eq!(rows(&commanded.joint_action), [1.5, 2.5, 3.5, 4.5, 4.5]);
     }
 
     #[test]
     fn a_one_frame_episode_acts_on_its_own_state() {
-        let mut buffer = EpisodeBuffer::new("e");
+        let mut buffer = EpisodeBuffer::new("e", ActionSource::Measured);
         buffer.push(frame(0.5, &[]));
         let episode = buffer.into_episode().unwrap();
         assert_eq!(episode.joint_action, episode.joint_state);
@@ -443,14 +476,16 @@ mod tests {
 
     #[test]
     fn an_episode_needs_frames_and_the_same_objects_throughout() {
-        let err = EpisodeBuffer::new("e").into_episode().unwrap_err();
+        let err = EpisodeBuffer::new("e", ActionSource::Measured)
+            .into_episode()
+            .unwrap_err();
         assert!(err.to_string().contains("no frames"), "{err}");
-        let mut buffer = EpisodeBuffer::new("e");
+        let mut buffer = EpisodeBuffer::new("e", ActionSource::Measured);
         buffer.push(frame(0.0, &["cup"]));
         buffer.push(frame(0.0, &["mug"]));
         let err = buffer.into_episode().unwrap_err();
         assert!(err.to_string().contains("\"cup\""), "{err}");
-        let mut buffer = EpisodeBuffer::new("e");
+        let mut buffer = EpisodeBuffer::new("e", ActionSource::Measured);
         buffer.push(frame(0.0, &[]));
         buffer.push(frame(0.0, &["cup"]));
         assert!(buffer.into_episode().is_err());

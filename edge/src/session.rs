@@ -677,6 +677,7 @@ impl Session {
             }
             recording.push(RecordedFrame {
                 joint_state_rad: snapshot.position_rad,
+                commanded_rad: snapshot.commanded_rad,
                 object_poses: poses,
             });
         }

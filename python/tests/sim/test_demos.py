@@ -305,11 +305,9 @@ def test_another_action_lookahead_is_refused_where_the_agent_records(tmp_path, c
     assert not (tmp_path / "run").exists()
 
 
-def test_an_action_source_other_than_the_authors_is_refused_where_it_cannot_apply(tmp_path, capsys):
+def test_a_lookahead_or_an_unknown_action_source_is_refused(tmp_path, capsys):
     run = ["make-bundle", "--demos", "1", "--out", str(tmp_path / "run")]
     commanded = ["--action-source", "commanded"]
-    assert main([*run, *commanded, "--record-via", "edge"]) == EXIT_USAGE
-    assert "--action-source commanded needs --record-via in-process" in capsys.readouterr().err
     assert main([*run, *commanded, "--action-lookahead-frames", "1"]) == EXIT_USAGE
     assert "--action-lookahead-frames needs --action-source measured" in capsys.readouterr().err
     with pytest.raises(SystemExit):

@@ -16,7 +16,7 @@ import zarr
 import cordvip.sim  # noqa: F401 - sets the OpenGL back end before mujoco loads
 from cordvip.sim.demos import CloudSettings, DemoError
 from cordvip.sim.edge_demos import record_dataset_via_edge
-from cordvip.sim.expert import ArmInverseKinematics, run_episode
+from cordvip.sim.expert import TOY_GRASP, ArmInverseKinematics, run_episode
 from cordvip.sim.expert_gateway import start_expert_gateway
 from cordvip.sim.server import start_server
 from cordvip.train.config import JOINT_DIM
@@ -111,6 +111,24 @@ def test_actions_are_the_state_two_frames_on_as_the_in_process_recorder_writes_t
         np.testing.assert_array_equal(action[start:end], state[start:end][ahead])
         # The robot moves, so the look-ahead is not the state it was recorded with.
         assert not np.array_equal(action[start:end], state[start:end])
+
+
+def test_commanded_actions_are_the_targets_the_agent_sent(edge_binary_with, tmp_path):
+    binary = edge_binary_with("--record-actions")
+    summary = record_dataset_via_edge(
+        tmp_path / "data.zarr", "pickplace", 1, 0, binary, tmp_path / "logs", SETTINGS,
+        action_source="commanded",
+    )  # fmt: skip
+    assert summary.to_dict()["action_source"] == "commanded"
+    data = read_dataset(tmp_path / "data.zarr", ["joint_state", "joint_action"])
+    state, action = data.arrays["joint_state"], data.arrays["joint_action"]
+    hand = slice(0, JOINT_DIM - 6)
+    # While the hand holds the toy the expert asks its fingers for the grasp's closed shape,
+    # past where the toy stops them, which no measured state reaches.
+    closed = np.all(np.abs(action[:, hand] - TOY_GRASP.closed_hand_rad) < 1e-5, axis=1)
+    assert closed.any()
+    assert not np.any(np.all(np.abs(state[:, hand] - TOY_GRASP.closed_hand_rad) < 1e-5, axis=1))
+    assert np.max(action[:, hand] - state[:, hand]) > 0.5
 
 
 def test_scene_clouds_and_an_existing_dataset_are_refused_before_anything_starts(tmp_path):

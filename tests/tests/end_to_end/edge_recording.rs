@@ -14,7 +14,9 @@ use cordvip_e2e::PointCloudServer;
 use cordvip_e2e::scripted_gateway::{
     Reply, RunningAgent, ScriptedGateway, chunk_for, test_agent_flags,
 };
-use cordvip_edge::recording::{ACTION_LOOKAHEAD_FRAMES, Dataset, EpisodeBuffer, RecordedFrame};
+use cordvip_edge::recording::{
+    ACTION_LOOKAHEAD_FRAMES, ActionSource, Dataset, EpisodeBuffer, RecordedFrame,
+};
 use cordvip_proto::JOINT_COUNT;
 use cordvip_proto::v1::point_cloud_service_client::PointCloudServiceClient;
 use nalgebra::Isometry3;
@@ -79,6 +81,7 @@ fn frame(episode: usize, k: usize) -> RecordedFrame {
     let q = 0.1 + 0.01 * episode as f64 + 0.001 * k as f64;
     RecordedFrame {
         joint_state_rad: [q; JOINT_COUNT],
+        commanded_rad: [q; JOINT_COUNT],
         object_poses: vec![(
             "cup".to_owned(),
             Isometry3::translation(-0.1 + 0.002 * k as f64, -0.55, 0.05),
@@ -104,7 +107,7 @@ async fn committed_episodes_survive_a_crash_mid_episode_and_read_in_python() {
 
     let mut dataset = Dataset::open(&path).unwrap();
     for (e, frames) in [(0usize, 12usize), (1, 7)] {
-        let mut buffer = EpisodeBuffer::new(format!("demo-{e}"));
+        let mut buffer = EpisodeBuffer::new(format!("demo-{e}"), ActionSource::Measured);
         for k in 0..frames {
             buffer.push(frame(e, k));
         }
@@ -114,7 +117,7 @@ async fn committed_episodes_survive_a_crash_mid_episode_and_read_in_python() {
     }
     // The third episode is recorded but the recorder dies before its
     // commit.
-    let mut third = EpisodeBuffer::new("demo-2");
+    let mut third = EpisodeBuffer::new("demo-2", ActionSource::Measured);
     for k in 0..5 {
         third.push(frame(2, k));
     }

@@ -11,9 +11,12 @@ counts (hand points and sampling mode as the service's defaults, each object's p
 next seed until `count` demonstrations are committed; more than `max_seeds` seeds tried is an
 error, as for `record_demos`.
 
-`joint_action[k]` is the authors' action, as in-process: the measured state of frame
-min(k + ACTION_LOOKAHEAD_FRAMES, T - 1) of its episode (the agent's `ACTION_LOOKAHEAD_FRAMES`
-in `cordvip_edge::recording`), not what the agent commanded.
+`joint_action[k]` is, as in-process, the authors' action by default: the measured state of
+frame min(k + ACTION_LOOKAHEAD_FRAMES, T - 1) of its episode (the agent's
+`ACTION_LOOKAHEAD_FRAMES` in `cordvip_edge::recording`), not what the agent commanded. With
+`action_source="commanded"` (the agent's `--record-actions commanded`) it is the target the
+agent sent the cell at frame min(k + 1, T - 1), the end of the frame's control period: the
+expert's step-k target, streamed.
 
 What differs from the in-process recording (`record_demos` + `build_dataset`):
 
@@ -74,15 +77,16 @@ def edge_command(
     object_points: dict[str, int],
     data: Path,
     report: Path,
+    action_source: str = "measured",
 ) -> list[str]:
     """`cordvip edge` playing `episodes` episodes from `first_seed` and committing the
-    successful ones into `data`."""
+    successful ones into `data`, each action from `action_source`."""
     budgets = ",".join(f"{object_id}={points}" for object_id, points in object_points.items())
     return [str(binary), "edge", "--drivers", "sim", "--sim", f"http://{sim_address}",
             "--sim-task", task_name, "--sim-seed", str(first_seed),
             "--episodes", str(episodes), "--rate-hz", f"{AGENT_RATE_HZ:g}",
             "--gateway", f"http://{gateway_address}",
-            "--record", str(data), "--record-successes-only",
+            "--record", str(data), "--record-successes-only", "--record-actions", action_source,
             "--pointcloud", f"http://{pointcloud_address}", "--record-object-points", budgets,
             "--report", str(report)]  # fmt: skip
 
@@ -97,6 +101,7 @@ def record_dataset_via_edge(
     settings: CloudSettings,
     max_seeds: int | None = None,
     log: Log = _quiet,
+    action_source: str = "measured",
 ) -> DatasetSummary:
     """`count` successful expert episodes from seeds `first_seed`, `first_seed + 1`, ...,
     recorded by `binary`'s edge agent into `path`; every process's log goes to `log_dir`."""
@@ -143,7 +148,8 @@ def record_dataset_via_edge(
             report = log_dir / f"{name}.json"
             command = edge_command(binary, task_name, seed, episodes,
                                    f"127.0.0.1:{cell.port}", f"127.0.0.1:{expert.port}",
-                                   service.address, budgets, path, report)  # fmt: skip
+                                   service.address, budgets, path, report,
+                                   action_source)  # fmt: skip
             run_started = time.perf_counter()
             try:
                 with Child(f"cordvip edge ({name})", command, log_dir / f"{name}.log") as edge:
@@ -194,6 +200,7 @@ def record_dataset_via_edge(
         pointcloud_service=description,
         wall_s=time.perf_counter() - started,
         recorded_via="edge",
+        action_source=action_source,
     )
     # Provenance beside the agent's own attributes, as build_dataset writes it.
     zarr.open_group(store=str(path), mode="r+").attrs["cordvip_sim_demos"] = summary.to_dict()

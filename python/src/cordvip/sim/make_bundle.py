@@ -100,8 +100,8 @@ class BundleOptions:
     # task's own. In-process recording only.
     grasp: Grasp | None = None
     # Each frame's action: the measured state `action_lookahead_frames` on (the authors' rule
-    # and 2), or the targets the expert commanded (expert.ACTION_SOURCES); anything but the
-    # authors' in-process recording only.
+    # and 2), or the targets the expert commanded (expert.ACTION_SOURCES). Another lookahead
+    # than the authors' needs in-process recording.
     action_source: str = "measured"
     action_lookahead_frames: int = ACTION_LOOKAHEAD_FRAMES
     record_via: str = "in-process"
@@ -285,13 +285,11 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
         raise DemoError(
             f"--action-source {options.action_source!r} is not one of {', '.join(ACTION_SOURCES)}"
         )
-    if options.action_source != "measured":
-        if options.record_via != "in-process":
-            raise DemoError(
-                f"--action-source {options.action_source} needs --record-via in-process"
-            )
-        if options.action_lookahead_frames != ACTION_LOOKAHEAD_FRAMES:
-            raise DemoError("--action-lookahead-frames needs --action-source measured")
+    if (
+        options.action_source != "measured"
+        and options.action_lookahead_frames != ACTION_LOOKAHEAD_FRAMES
+    ):
+        raise DemoError("--action-lookahead-frames needs --action-source measured")
     if options.grasp is not None and options.record_via != "in-process":
         raise DemoError("--grasp needs --record-via in-process")
     binary = find_cordvip_binary(options.cordvip)
@@ -340,6 +338,7 @@ def make_bundle(options: BundleOptions, argv: list[str], log: Log = print) -> di
             out / EDGE_LOGS_DIR,
             settings,
             log=log,
+            action_source=options.action_source,
         )
         recorded(summary.seeds, summary.skipped_seeds)
     else:
