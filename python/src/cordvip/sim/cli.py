@@ -466,7 +466,8 @@ def add_make_bundle_parser(commands: argparse._SubParsersAction) -> None:
         default=ACTION_SOURCES[0],
         help="measured (default, the authors' rule): each frame's action is the measured joint"
         " state --action-lookahead-frames on; commanded: the targets the expert sent at that"
-        " frame, which keep a closed hand squeezing (in-process recording only)",
+        " frame, which keep a closed hand squeezing (through the agent: the target it sent at"
+        " the next frame)",
     )
     bundle.add_argument(
         "--record-via",
