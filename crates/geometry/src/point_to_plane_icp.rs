@@ -157,6 +157,20 @@ impl VisibleModel {
         camera_in_model: &Point3<f64>,
         min_facing_cosine: f32,
     ) -> Result<Self, GeometryError> {
+        Self::facing_unhidden(model, camera_in_model, min_facing_cosine, |_| false)
+    }
+
+    /// [`VisibleModel::facing`] less the points for which `hidden` is
+    /// true: those the object's own surface hides from the camera, which
+    /// facing the camera does not rule out (a lying cup's inner wall, seen
+    /// through the outer one). Fitted to the depth, hidden points pull the
+    /// pose toward the surface in front of them.
+    pub fn facing_unhidden(
+        model: &ModelCloud,
+        camera_in_model: &Point3<f64>,
+        min_facing_cosine: f32,
+        hidden: impl Fn(&Point) -> bool,
+    ) -> Result<Self, GeometryError> {
         if model.normals.len() != model.points.len() {
             return Err(GeometryError::InvalidParameter {
                 name: "model".into(),
@@ -174,7 +188,7 @@ impl VisibleModel {
             let to_camera = camera - Vector3::new(p[0], p[1], p[2]);
             let distance = to_camera.norm();
             let facing = n[0] * to_camera.x + n[1] * to_camera.y + n[2] * to_camera.z;
-            if distance > 0.0 && facing > min_facing_cosine * distance {
+            if distance > 0.0 && facing > min_facing_cosine * distance && !hidden(p) {
                 points.push(*p);
                 normals.push(*n);
             }
@@ -609,6 +623,13 @@ mod tests {
             normals: Vec::new(),
         };
         assert!(VisibleModel::facing(&no_normals, &above, 0.0).is_err());
+
+        // Half the top face hidden (as a rim hides a cup's inner wall).
+        let unhidden = VisibleModel::facing_unhidden(&model, &above, 0.0, |p| p[0] < 0.0).unwrap();
+        assert!(unhidden.points.iter().all(|p| p[0] >= 0.0 && p[2] > 0.019));
+        let kept = unhidden.len() as f64 / visible.len() as f64;
+        assert!((kept - 0.5).abs() < 0.1, "{kept}");
+        assert!(VisibleModel::facing_unhidden(&model, &above, 0.0, |_| true).is_err());
     }
 
     #[test]

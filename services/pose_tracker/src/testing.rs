@@ -21,13 +21,12 @@ use cordvip_geometry::scene_cloud::{CameraDepth, CameraIntrinsics, OwnedDepth, P
 use cordvip_proto::convert::encode_pose;
 use cordvip_proto::v1;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use parry3d::math::Vector as ParryVector;
 use parry3d::query::{Ray, RayCast};
 use parry3d::shape::{Cuboid, TriMesh};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::tracker::DepthFrame;
+use crate::tracker::{DepthFrame, parry_mesh, parry_vector};
 
 /// The authors' calibrated L515 intrinsics at 640 × 480 (their
 /// `camera2base/intrinsic_matrix.npy`).
@@ -149,22 +148,11 @@ pub struct SceneSolid {
     pub local_in_base: Isometry3<f64>,
 }
 
-fn parry_vector(v: &Vector3<f64>) -> ParryVector {
-    ParryVector::new(v.x as f32, v.y as f32, v.z as f32)
-}
-
 impl SceneSolid {
     /// A mesh (in its own frame) placed by `mesh_in_base`.
     pub fn mesh(mesh: &TriangleMesh, mesh_in_base: Isometry3<f64>) -> Self {
         let (lo, hi) = mesh.bounds().unwrap();
-        let shape = TriMesh::new(
-            mesh.vertices
-                .iter()
-                .map(|v| parry_vector(&v.coords))
-                .collect(),
-            mesh.triangles.clone(),
-        )
-        .unwrap();
+        let shape = parry_mesh(mesh).unwrap();
         SceneSolid {
             shape: Shape::Mesh(Box::new(shape)),
             local_centre: nalgebra::center(&lo, &hi),
@@ -598,14 +586,7 @@ mod tests {
         );
         let mesh = l_block();
         let mesh_in_base = object * source_from_centre(&mesh).inverse();
-        let parry = TriMesh::new(
-            mesh.vertices
-                .iter()
-                .map(|v| parry_vector(&v.coords))
-                .collect(),
-            mesh.triangles.clone(),
-        )
-        .unwrap();
+        let parry = parry_mesh(&mesh).unwrap();
         let mut on_block = 0;
         for p in &points {
             let p = Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));

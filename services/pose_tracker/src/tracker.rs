@@ -6,7 +6,8 @@ use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
 use cordvip_geometry::hand_surface::HandSurface;
-use cordvip_geometry::object_cloud::{ModelCloud, ObjectModel};
+use cordvip_geometry::mesh::TriangleMesh;
+use cordvip_geometry::object_cloud::{ModelCloud, ObjectGeometry, ObjectModel};
 use cordvip_geometry::point_to_plane_icp::{
     DEFAULT_MIN_FACING_COSINE, FitQuality, IcpParameters, VisibleModel, fit_quality, refine_pose,
     see_through_share,
@@ -16,6 +17,9 @@ use cordvip_geometry::scene_cloud::{
 };
 use cordvip_geometry::{GeometryError, Point};
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use parry3d::math::Vector as ParryVector;
+use parry3d::query::{Ray, RayCast};
+use parry3d::shape::TriMesh;
 
 use crate::config::{PoseTrackerConfig, Prediction};
 use crate::error::EngineError;
@@ -29,6 +33,11 @@ const WINDOW_PIXELS_PER_SCENE_POINT: usize = 4;
 /// to count as seen through it: well above depth noise and the fit's
 /// residual, well below any object's thickness.
 const SEE_THROUGH_TOLERANCE_M: f64 = 0.01;
+
+/// How far from its own sample a ray toward the camera starts, so that it
+/// does not hit the triangle the sample lies on: well under a wall's
+/// thickness (the cup's is 4 mm), so a wall behind another is still hidden.
+const SELF_OCCLUSION_CLEARANCE_M: f32 = 0.002;
 
 /// What every track of the service is tuned by (from the config).
 #[derive(Debug, Clone, PartialEq)]
@@ -130,13 +139,15 @@ impl TrackerSettings {
 }
 
 /// A registered model, ready to track: its surface samples with outward
-/// normals in the centred frame, and how far the surface reaches.
+/// normals in the centred frame, how far the surface reaches, and (for a
+/// mesh model) the surface to ray-cast for the samples it hides itself.
 #[derive(Debug)]
 pub struct TrackedModel {
     pub model: ObjectModel,
     pub cloud: ModelCloud,
     /// Largest distance of a sample from the centred frame's origin, m.
     pub bounding_radius_m: f64,
+    surface: Option<TriMesh>,
 }
 
 impl TrackedModel {
@@ -147,12 +158,61 @@ impl TrackedModel {
             .iter()
             .map(|p| f64::from(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
             .fold(0.0, f64::max);
+        let surface = match model.geometry() {
+            ObjectGeometry::Mesh(mesh) => Some(parry_mesh(mesh)?),
+            // A scan has no surface between its points to hide them.
+            ObjectGeometry::Points(_) => None,
+        };
         Ok(TrackedModel {
             model,
             cloud,
             bounding_radius_m,
+            surface,
         })
     }
+
+    /// Whether the model's own surface lies between `sample` (a point on
+    /// it, centred frame) and the camera at `camera_in_model`.
+    fn hides(&self, sample: &Point, camera_in_model: &Point3<f64>) -> bool {
+        let Some(surface) = &self.surface else {
+            return false;
+        };
+        let from = Vector3::new(sample[0], sample[1], sample[2]);
+        let to_camera = camera_in_model.coords.cast::<f32>() - from;
+        let distance = to_camera.norm();
+        if distance <= 2.0 * SELF_OCCLUSION_CLEARANCE_M {
+            return false;
+        }
+        let direction = to_camera / distance;
+        let start = from + direction * SELF_OCCLUSION_CLEARANCE_M;
+        let ray = Ray::new(
+            ParryVector::new(start.x, start.y, start.z),
+            ParryVector::new(direction.x, direction.y, direction.z),
+        );
+        surface
+            .cast_local_ray(&ray, distance - 2.0 * SELF_OCCLUSION_CLEARANCE_M, false)
+            .is_some()
+    }
+}
+
+/// nalgebra to parry3d's (glam) single-precision vector.
+pub(crate) fn parry_vector(v: &Vector3<f64>) -> ParryVector {
+    ParryVector::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+/// A project mesh as parry3d's, for ray casts.
+pub(crate) fn parry_mesh(mesh: &TriangleMesh) -> Result<TriMesh, GeometryError> {
+    TriMesh::new(
+        mesh.vertices
+            .iter()
+            .map(|v| parry_vector(&v.coords))
+            .collect(),
+        mesh.triangles.clone(),
+    )
+    .map_err(|e| GeometryError::InvalidParameter {
+        name: "object mesh".into(),
+        reason: format!("cannot index its triangles: {e}"),
+    })
 }
 
 /// One depth frame and when it was captured.
@@ -563,8 +623,13 @@ impl Crop<'_> {
         let camera_in_model = object_in_base.inverse_transform_point(&Point3::from(
             self.frame.camera.camera_in_base.translation.vector,
         ));
-        let visible =
-            VisibleModel::facing(&model.cloud, &camera_in_model, DEFAULT_MIN_FACING_COSINE).ok();
+        let visible = VisibleModel::facing_unhidden(
+            &model.cloud,
+            &camera_in_model,
+            DEFAULT_MIN_FACING_COSINE,
+            |sample| model.hides(sample, &camera_in_model),
+        )
+        .ok();
         Ok(visible
             .filter(|_| scene.len() >= settings.min_inliers)
             .map(|visible| (visible, scene)))
