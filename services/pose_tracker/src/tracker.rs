@@ -809,6 +809,36 @@ mod tests {
     }
 
     #[test]
+    fn a_cups_far_inner_wall_is_hidden_behind_its_near_outer_wall() {
+        let cup = concat!(env!("CARGO_MANIFEST_DIR"), "/../../assets/objects/cup.obj");
+        let model = ObjectModel::from_file(cup.as_ref(), &Vector3::repeat(1.0)).unwrap();
+        let tracked = TrackedModel::new(model, 2000, 0).unwrap();
+        // Far out along +x, level with the cup's middle: the near wall's
+        // outer face and the far wall's inner face both face the camera.
+        let camera = Point3::new(2.0, 0.0, 0.0);
+        let facing_camera = |p: &Point, n: &Point| n[0] > 0.7 && p[0].abs() > 0.03;
+        let (mut near_outer, mut far_inner) = (0, 0);
+        for (p, n) in tracked.cloud.points.iter().zip(&tracked.cloud.normals) {
+            if !facing_camera(p, n) {
+                continue;
+            }
+            if p[0] > 0.0 {
+                near_outer += 1;
+                assert!(!tracked.hides(p, &camera), "outer wall {p:?}");
+            } else {
+                far_inner += 1;
+                assert!(tracked.hides(p, &camera), "inner wall {p:?}");
+            }
+        }
+        assert!(
+            near_outer > 50 && far_inner > 50,
+            "{near_outer} {far_inner}"
+        );
+        // A point model has no surface to hide anything with.
+        assert!(!plane_model().hides(&[0.0, 0.0, -0.01], &Point3::new(0.0, 0.0, 1.0)));
+    }
+
+    #[test]
     fn bounding_radius_reaches_the_farthest_sample() {
         let model = plane_model();
         let corner = (2.0f64 * 0.0475 * 0.0475).sqrt();
