@@ -603,9 +603,9 @@ struct Crop<'a> {
 }
 
 impl Crop<'_> {
-    /// The model's side facing the camera from `object_in_base`, and the
-    /// depth around it less the hand; `None` when either is too small to
-    /// fit.
+    /// The model's side facing the camera from `object_in_base`, less what
+    /// the model hides itself, and the depth around it less the hand;
+    /// `None` when either is too small to fit.
     fn visible_scene(
         &self,
         model: &TrackedModel,
