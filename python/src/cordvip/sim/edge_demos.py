@@ -16,7 +16,7 @@ frame min(k + ACTION_LOOKAHEAD_FRAMES, T - 1) of its episode (the agent's
 `ACTION_LOOKAHEAD_FRAMES` in `cordvip_edge::recording`), not what the agent commanded. With
 `action_source="commanded"` (the agent's `--record-actions commanded`) it is the target the
 agent sent the cell at frame min(k + 1, T - 1), the end of the frame's control period: the
-expert's step-k target, streamed.
+expert's answer to frame k as the agent streamed it.
 
 What differs from the in-process recording (`record_demos` + `build_dataset`):
 

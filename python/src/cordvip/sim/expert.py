@@ -518,8 +518,8 @@ def palm_down(finger_row: np.ndarray, thumb_along: np.ndarray | None = None) -> 
 # Where a demonstration's action labels come from. "measured" is the authors' rule (the joint
 # state ACTION_LOOKAHEAD_FRAMES on). A hand closed on an object measures where the object
 # stops its fingers, so played back as targets that state squeezes nothing: in this cell,
-# replaying a demonstration's measured labels drops the cup and the toy, where replaying its
-# commanded targets (which ask the fingers past the surface) succeeds (BENCHMARKS.md).
+# replayed measured labels fail 49 of 50 FlipCup and 24 of 50 PickPlace episodes, where the
+# commanded targets (which ask the fingers past the surface) replay all (BENCHMARKS.md).
 ACTION_SOURCES = ("measured", "commanded")
 
 
